@@ -1,0 +1,14 @@
+"""sb3-branching: Stable-Baselines3 extension for multi-dimensional hybrid action spaces."""
+
+import os
+
+from sb3_branching.common.distributions import HybridDistribution
+from sb3_branching.common.spaces import HybridBox
+from sb3_branching.common.wrappers import HybridActionWrapper
+from sb3_branching.ppo import BPPO, BranchingPolicy
+from sb3_branching import envs  # noqa: F401  (registers the gymnasium ids)
+
+with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
+    __version__ = file_handler.read().strip()
+
+__all__ = ["BPPO", "BranchingPolicy", "HybridActionWrapper", "HybridBox", "HybridDistribution", "__version__"]

@@ -1,0 +1,1 @@
+"""Branching Dueling Q-Network (issue 2/6)."""

@@ -1,0 +1,1 @@
+"""Pieces shared by the branching algorithms: spaces, wrappers, distributions, network layers."""

@@ -1,0 +1,99 @@
+"""A small hybrid-action task for tests, examples and throughput benchmarks (seconds to learn on a CPU)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["HybridTargetEnv"]
+
+
+class HybridTargetEnv(gym.Env):
+    """
+    Press the right button and steer to a target, every step.
+
+    Each step shows a target button ``b`` (one of ``n_buttons``) and a target value ``t`` in [-1, 1]. The native
+    action is ``{"button": Discrete(n_buttons), "sign": Discrete(2), "steer": Box(-1, 1, (1,))}`` and the reward is
+    ``[button == b] + [sign == (t > 0)] + 1 - |steer - t|`` (at most 3 per step; a uniformly random policy earns
+    about 1/n_buttons + 1/2 + 1/3). Episodes last ``episode_length`` steps.
+
+    :param n_buttons: number of buttons
+    :param episode_length: steps per episode
+    :param obs_mode: ``"vector"`` (a flat Box: one-hot button, t, time) or ``"dict"`` (``{"pov": 64x64x3 uint8
+        image whose colour shows the button and brightness shows t, "vector": [t, time]}``)
+    :param image_size: side of the ``pov`` image in ``"dict"`` mode
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, n_buttons: int = 3, episode_length: int = 8, obs_mode: str = "vector", image_size: int = 64, render_mode: str | None = None):
+        if obs_mode not in ("vector", "dict"):
+            raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
+        self.n_buttons = n_buttons
+        self.episode_length = episode_length
+        self.obs_mode = obs_mode
+        self.image_size = image_size
+        self.render_mode = render_mode
+        self.action_space = spaces.Dict(
+            {
+                "button": spaces.Discrete(n_buttons),
+                "sign": spaces.Discrete(2),
+                "steer": spaces.Box(-1.0, 1.0, (1,), dtype=np.float32),
+            }
+        )
+        vector = spaces.Box(-1.0, 1.0, (n_buttons + 2,), dtype=np.float32)
+        if obs_mode == "vector":
+            self.observation_space: spaces.Space = vector
+        else:
+            self.observation_space = spaces.Dict(
+                {
+                    "pov": spaces.Box(0, 255, (image_size, image_size, 3), dtype=np.uint8),
+                    "vector": spaces.Box(-1.0, 1.0, (2,), dtype=np.float32),
+                }
+            )
+        self._t = 0
+        self._button = 0
+        self._target = 0.0
+
+    def _new_target(self) -> None:
+        self._button = int(self.np_random.integers(self.n_buttons))
+        self._target = float(self.np_random.uniform(-1.0, 1.0))
+
+    def _obs(self) -> Any:
+        time = np.float32(self._t / self.episode_length)
+        if self.obs_mode == "vector":
+            obs = np.zeros(self.n_buttons + 2, dtype=np.float32)
+            obs[self._button] = 1.0
+            obs[-2] = self._target
+            obs[-1] = time
+            return obs
+        img = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
+        band = self.image_size // self.n_buttons
+        img[self._button * band : (self._button + 1) * band, :, self._button % 3] = int(127.5 * (self._target + 1.0))
+        return {"pov": img, "vector": np.array([self._target, time], dtype=np.float32)}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._t = 0
+        self._new_target()
+        return self._obs(), {}
+
+    def step(self, action: dict[str, Any]) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        steer = float(np.clip(np.asarray(action["steer"]).reshape(-1)[0], -1.0, 1.0))
+        reward = (
+            float(int(action["button"]) == self._button)
+            + float(int(action["sign"]) == int(self._target > 0))
+            + 1.0
+            - abs(steer - self._target)
+        )
+        self._t += 1
+        truncated = self._t >= self.episode_length
+        self._new_target()
+        return self._obs(), reward, False, truncated, {}
+
+    def render(self) -> np.ndarray | None:
+        obs = self._obs()
+        return obs["pov"] if isinstance(obs, dict) else None

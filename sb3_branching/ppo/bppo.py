@@ -1,0 +1,232 @@
+"""Branching PPO (thesis chapter 4): per-branch clipped loss and segmented advantages."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.utils import explained_variance
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from sb3_branching.common.spaces import hybrid_layout
+from sb3_branching.common.wrappers import HybridActionWrapper
+from sb3_branching.ppo.buffers import BranchDictRolloutBuffer, BranchRolloutBuffer, _BranchBufferMixin
+from sb3_branching.ppo.policies import BranchingPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+
+__all__ = ["BPPO"]
+
+SelfBPPO = TypeVar("SelfBPPO", bound="BPPO")
+
+BRANCH_LOSSES = ("mean", "joint")
+
+
+class BPPO(PPO):
+    """
+    Branching Proximal Policy Optimization (thesis 4.2): PPO for multi-dimensional hybrid action spaces.
+
+    * ``branch_loss="mean"`` (thesis eq. 4.2.5): one probability ratio per branch, the clipped surrogate computed
+      per branch and averaged over branches, the entropy bonus averaged over branches, one value loss.
+      ``"joint"``: standard PPO on the joint (summed) log-probability.
+    * ``segment_length=T`` (thesis 4.2.4, "multi-process simulation"): each env's ``n_steps`` are cut into
+      ``n_steps / T`` segments of ``T`` steps and advantages/returns are computed per segment, bootstrapped with
+      the value at each segment end, as if ``n_steps / T`` environments had run ``T`` steps. ``None``: SB3's GAE.
+
+    Envs with Dict/Tuple action spaces are wrapped in :class:`~sb3_branching.HybridActionWrapper` automatically
+    (a ``VecEnv`` must be built from wrapped envs, e.g. ``make_vec_env(..., wrapper_class=HybridActionWrapper)``);
+    evaluation envs must be wrapped the same way. Plain Discrete/MultiDiscrete/MultiBinary/Box action spaces are
+    treated as all-discrete / all-continuous hybrids.
+
+    Thesis hyperparameters (4.3.3): ``batch_size=32, gamma=0.99, learning_rate=2.5e-4, clip_range=0.2``,
+    ``segment_length=8`` with ``n_steps=1024`` (N = 128 simulated processes). Defaults are SB3's PPO defaults.
+
+    :param policy: policy class or alias (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` all map to
+        :class:`~sb3_branching.BranchingPolicy`, which picks its trunk from the observation space)
+    :param env: environment or its registered id
+    :param branch_loss: ``"mean"`` or ``"joint"``
+    :param segment_length: segment length ``T``, which must divide ``n_steps``; ``None`` for standard GAE
+    :param kwargs: every other argument of :class:`stable_baselines3.PPO` (``learning_rate``, ``n_steps``,
+        ``batch_size``, ``n_epochs``, ``gamma``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ``vf_coef``, ...)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: BranchingPolicy
+
+    def __init__(
+        self,
+        policy: str | type[BranchingPolicy],
+        env: GymEnv | str,
+        *,
+        branch_loss: str = "mean",
+        segment_length: int | None = None,
+        **kwargs: Any,
+    ):
+        if branch_loss not in BRANCH_LOSSES:
+            raise ValueError(f"branch_loss must be one of {BRANCH_LOSSES}, got {branch_loss!r}")
+        n_steps = kwargs.get("n_steps", 2048)
+        if segment_length is not None:
+            if not isinstance(segment_length, (int, np.integer)) or segment_length < 1:
+                raise ValueError(f"segment_length must be a positive integer or None, got {segment_length!r}")
+            if n_steps % segment_length:
+                raise ValueError(f"segment_length={segment_length} must divide n_steps={n_steps}")
+        self.branch_loss = branch_loss
+        self.segment_length = None if segment_length is None else int(segment_length)
+        self._branch_names: list[str] | None = None
+        super().__init__(policy, env, **kwargs)
+
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        if isinstance(env.action_space, (spaces.Dict, spaces.Tuple)):
+            if isinstance(env, VecEnv):
+                raise ValueError(
+                    f"The VecEnv has a {type(env.action_space).__name__} action space: wrap each env with "
+                    "sb3_branching.HybridActionWrapper before vectorising (e.g. make_vec_env(env_id, n_envs, "
+                    "wrapper_class=HybridActionWrapper))"
+                )
+            if verbose >= 1:
+                print("Wrapping the env in a HybridActionWrapper")
+            env = HybridActionWrapper(env)
+        return OnPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+
+    def _setup_model(self) -> None:
+        nvec, n_continuous = hybrid_layout(self.action_space)
+        if self.rollout_buffer_class is None:
+            self.rollout_buffer_class = (
+                BranchDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else BranchRolloutBuffer
+            )
+        elif not issubclass(self.rollout_buffer_class, _BranchBufferMixin):
+            raise ValueError(
+                f"BPPO needs a rollout buffer derived from BranchRolloutBuffer/BranchDictRolloutBuffer, got "
+                f"{self.rollout_buffer_class.__name__}"
+            )
+        self.rollout_buffer_kwargs = {
+            **self.rollout_buffer_kwargs,
+            "segment_length": self.segment_length,
+            "n_branches": len(nvec) + n_continuous,
+        }
+        super()._setup_model()
+        if not isinstance(self.policy, BranchingPolicy):
+            raise TypeError(f"BPPO needs a BranchingPolicy (or a subclass), got {type(self.policy).__name__}")
+
+    @property
+    def branch_names(self) -> list[str]:
+        """Names of the action branches (from the env's HybridActionWrapper, else ``branch_<i>``)."""
+        if self._branch_names is None:
+            names = None
+            if self.env is not None:
+                try:
+                    names = self.env.get_attr("branch_names", indices=[0])[0]
+                except AttributeError:
+                    names = None
+            if names is None or len(names) != self.policy.n_branches:
+                names = [f"branch_{i}" for i in range(self.policy.n_branches)]
+            self._branch_names = list(names)
+        return self._branch_names
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_branch_names"]
+
+    def train(self) -> None:
+        """Update the policy on the collected rollout with the branch loss of ``branch_loss``."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None
+        if self.clip_range_vf is not None:
+            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        per_branch = self.branch_loss == "mean"
+        if per_branch:
+            self.rollout_buffer.store_old_branch_log_prob(self.policy)  # type: ignore[attr-defined]
+
+        entropy_losses, pg_losses, value_losses, clip_fractions, branch_clip_fractions = [], [], [], [], []
+        branch_entropy_sum = th.zeros(self.policy.n_branches)
+        n_batches = 0
+        continue_training = True
+        approx_kl_divs: list[float] = []
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for rollout_data in self.rollout_buffer.get(self.batch_size):
+                values, branch_log_prob, branch_entropy = self.policy.evaluate_branches(
+                    rollout_data.observations, rollout_data.actions
+                )
+                values = values.flatten()
+                advantages = rollout_data.advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+                log_prob = branch_log_prob.sum(dim=1)
+                joint_ratio = th.exp(log_prob - rollout_data.old_log_prob)
+                if per_branch:
+                    # eq. 4.2.5: per-branch ratios and clipped surrogates, averaged over branches
+                    ratio = th.exp(branch_log_prob - rollout_data.old_branch_log_prob)
+                    adv = advantages.unsqueeze(1)
+                    entropy = branch_entropy.mean(dim=1)
+                    branch_clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+                else:
+                    ratio, adv = joint_ratio, advantages
+                    entropy = branch_entropy.sum(dim=1)
+                surrogate = th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
+                policy_loss = -surrogate.mean()
+
+                if clip_range_vf is None:
+                    values_pred = values
+                else:
+                    values_pred = rollout_data.old_values + th.clamp(values - rollout_data.old_values, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(rollout_data.returns, values_pred)
+                entropy_loss = -th.mean(entropy)
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+
+                pg_losses.append(policy_loss.item())
+                value_losses.append(value_loss.item())
+                entropy_losses.append(entropy_loss.item())
+                clip_fractions.append(th.mean((th.abs(joint_ratio - 1) > clip_range).float()).item())
+                with th.no_grad():
+                    branch_entropy_sum += branch_entropy.mean(dim=0).cpu()
+                    log_ratio = log_prob - rollout_data.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).item()
+                    approx_kl_divs.append(approx_kl_div)
+                n_batches += 1
+
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        if branch_clip_fractions:
+            self.logger.record("train/branch_clip_fraction", np.mean(branch_clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        for name, value in zip(self.branch_names, (branch_entropy_sum / max(n_batches, 1)).tolist()):
+            self.logger.record(f"train/entropy/{name}", value)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
