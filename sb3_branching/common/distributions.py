@@ -58,10 +58,14 @@ class HybridDistribution(Distribution):
         self.n_max = int(self.nvec.max()) if self.n_discrete else 0
         pos = [d * self.n_max + j for d, n in enumerate(self.nvec) for j in range(n)]
         self._pad_pos = th.as_tensor(pos, dtype=th.long)
-        self._nvec_t = th.as_tensor(self.nvec, dtype=th.long)
+        self._zero = th.zeros(self.n_discrete, dtype=th.long)
+        self._nvec_max = th.as_tensor(self.nvec - 1, dtype=th.long)
+        mask = np.arange(self.n_max)[None, :] >= self.nvec[:, None]
+        self._pad_mask = th.as_tensor(mask) if mask.any() else None
         self.log_probs_table: th.Tensor | None = None  # (batch, n_discrete, n_max), log-softmax of the logits
         self.mean: th.Tensor | None = None  # (batch, n_continuous)
-        self.std: th.Tensor | None = None  # (n_continuous,) or (batch, n_continuous)
+        self.log_std: th.Tensor | None = None  # (n_continuous,)
+        self.std: th.Tensor | None = None  # (n_continuous,)
 
     @property
     def n_branches(self) -> int:
@@ -98,59 +102,65 @@ class HybridDistribution(Distribution):
         self: SelfHybridDistribution, action_params: th.Tensor, log_std: th.Tensor | None = None
     ) -> SelfHybridDistribution:
         """
-        :param action_params: ``(batch, param_dim)``: logits of every discrete branch, then the Gaussian means
+        :param action_params: either ``(batch, param_dim)`` (every discrete branch's logits, then the Gaussian
+            means) or the padded ``(batch, n_branches, max_out)`` output of :meth:`BranchHeads.forward_padded`
+            (logits in the first ``nvec[d]`` entries of discrete rows, the mean in entry 0 of continuous rows)
         :param log_std: learned log std (ignored when ``fixed_std`` is set)
         """
-        n_logits = int(self.nvec.sum())
         batch = action_params.shape[0]
-        if self.n_discrete:
+        nd = self.n_discrete
+        if action_params.dim() == 2:
+            n_logits = int(self.nvec.sum())
             logits = action_params[:, :n_logits]
-            padded = logits.new_full((batch, self.n_discrete * self.n_max), _PAD_LOGIT)
-            padded = padded.index_copy(1, self._pad_pos.to(logits.device), logits)
-            self.log_probs_table = th.log_softmax(padded.view(batch, self.n_discrete, self.n_max), dim=-1)
+            means = action_params[:, n_logits:]
+            if nd:
+                padded = logits.new_full((batch, nd * self.n_max), _PAD_LOGIT)
+                logits = padded.index_copy(1, self._pad_pos.to(logits.device), logits).view(batch, nd, self.n_max)
+        else:
+            logits = action_params[:, :nd, : self.n_max]
+            means = action_params[:, nd:, 0]
+            if self._pad_mask is not None:
+                logits = logits.masked_fill(self._pad_mask.to(logits.device), _PAD_LOGIT)
+        if nd:
+            self.log_probs_table = th.log_softmax(logits, dim=-1)
         if self.n_continuous:
-            self.mean = action_params[:, n_logits:]
+            self.mean = means
             if self.fixed_std is not None:
-                self.std = th.full_like(self.mean[0], self.fixed_std)
+                self.log_std = th.full((self.n_continuous,), math.log(self.fixed_std), device=means.device)
+            elif log_std is None:
+                raise ValueError("HybridDistribution with learned std needs log_std")
             else:
-                if log_std is None:
-                    raise ValueError("HybridDistribution with learned std needs log_std")
-                self.std = log_std.exp()
+                self.log_std = log_std
+            self.std = self.log_std.exp()
         self._batch = batch
         return self
 
     # --- per-branch quantities ------------------------------------------------------------------------------
-    def _split(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        actions = actions.reshape(self._batch, self.n_branches)
+    def _discrete_index(self, actions: th.Tensor) -> th.Tensor:
         d = actions[:, : self.n_discrete]
-        if not d.dtype.is_floating_point:
-            d = d.long()
-        else:
-            d = d.round().long()
-        nvec = self._nvec_t.to(d.device)
-        d = th.minimum(d.clamp_min(0), nvec - 1)
-        return d, actions[:, self.n_discrete :].float()
+        if d.dtype.is_floating_point:
+            d = th.round(d)
+        return th.clamp(d.long(), self._zero.to(d.device), self._nvec_max.to(d.device))
 
     def branch_log_prob(self, actions: th.Tensor) -> th.Tensor:
         """Log-probability of each branch's coordinate, shape ``(batch, n_branches)``."""
-        d, c = self._split(actions)
+        actions = actions.reshape(self._batch, self.n_branches)
         cols = []
         if self.n_discrete:
-            cols.append(self.log_probs_table.gather(2, d.unsqueeze(-1)).squeeze(-1))
+            cols.append(self.log_probs_table.gather(2, self._discrete_index(actions).unsqueeze(-1)).squeeze(-1))
         if self.n_continuous:
-            cols.append(-((c - self.mean) ** 2) / (2 * self.std**2) - self.std.log() - _LOG_SQRT_2PI)
-        return th.cat(cols, dim=1)
+            z = (actions[:, self.n_discrete :] - self.mean) / self.std
+            cols.append(-0.5 * z**2 - (self.log_std + _LOG_SQRT_2PI))
+        return cols[0] if len(cols) == 1 else th.cat(cols, dim=1)
 
     def branch_entropy(self) -> th.Tensor:
         """Entropy of each branch, shape ``(batch, n_branches)``."""
         cols = []
         if self.n_discrete:
-            p_log_p = self.log_probs_table.exp() * self.log_probs_table
-            cols.append(-p_log_p.sum(-1))
+            cols.append(-(self.log_probs_table.exp() * self.log_probs_table).sum(-1))
         if self.n_continuous:
-            ent = 0.5 + _LOG_SQRT_2PI + self.std.log()
-            cols.append(ent.expand(self._batch, self.n_continuous))
-        return th.cat(cols, dim=1)
+            cols.append((self.log_std + (0.5 + _LOG_SQRT_2PI)).expand(self._batch, self.n_continuous))
+        return cols[0] if len(cols) == 1 else th.cat(cols, dim=1)
 
     # --- SB3 Distribution API --------------------------------------------------------------------------------
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
@@ -159,25 +169,40 @@ class HybridDistribution(Distribution):
     def entropy(self) -> th.Tensor:
         return self.branch_entropy().sum(dim=1)
 
-    def _assemble(self, d: th.Tensor | None, c: th.Tensor | None) -> th.Tensor:
+    def sample_and_log_prob(self, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw actions (or take the mode) and return them with their joint log-probability, reusing the sampling
+        noise instead of re-evaluating the density (the rollout hot path).
+        """
+        parts: list[th.Tensor] = []
+        log_prob: th.Tensor
+        if self.n_discrete:
+            scores = self.log_probs_table
+            if not deterministic:  # Gumbel-max: argmax(log p - log E), E ~ Exp(1)
+                scores = scores - th.empty_like(scores).exponential_().log_()
+            d = scores.argmax(dim=-1, keepdim=True)
+            log_prob = self.log_probs_table.gather(2, d).squeeze(-1).sum(dim=1)
+            parts.append(d.squeeze(-1))
+        else:
+            log_prob = self.mean.new_zeros(self._batch)
+        if self.n_continuous:
+            if deterministic:
+                parts.append(self.mean)
+                log_prob = log_prob - (self.log_std.sum() + self.n_continuous * _LOG_SQRT_2PI)
+            else:
+                eps = th.randn_like(self.mean)
+                parts.append(self.mean + self.std * eps)
+                log_prob = log_prob - 0.5 * (eps**2).sum(dim=1) - (self.log_std.sum() + self.n_continuous * _LOG_SQRT_2PI)
         if self.integer_actions:
-            return d  # type: ignore[return-value]
-        parts = ([d.float()] if d is not None else []) + ([c] if c is not None else [])
-        return th.cat(parts, dim=1)
+            return parts[0], log_prob  # type: ignore[return-value]
+        actions = parts[0].float() if len(parts) == 1 else th.cat([parts[0].float(), parts[1]], dim=1)
+        return actions, log_prob  # type: ignore[return-value]
 
     def sample(self) -> th.Tensor:
-        d = c = None
-        if self.n_discrete:
-            u = th.rand_like(self.log_probs_table).clamp_(1e-20, 1.0)
-            d = (self.log_probs_table - th.log(-th.log(u))).argmax(dim=-1)  # Gumbel-max
-        if self.n_continuous:
-            c = self.mean + self.std * th.randn_like(self.mean)
-        return self._assemble(d, c)
+        return self.sample_and_log_prob(deterministic=False)[0]
 
     def mode(self) -> th.Tensor:
-        d = self.log_probs_table.argmax(dim=-1) if self.n_discrete else None
-        c = self.mean if self.n_continuous else None
-        return self._assemble(d, c)
+        return self.sample_and_log_prob(deterministic=True)[0]
 
     def actions_from_params(
         self, action_params: th.Tensor, log_std: th.Tensor | None = None, deterministic: bool = False

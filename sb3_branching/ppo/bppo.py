@@ -20,11 +20,33 @@ from sb3_branching.common.wrappers import HybridActionWrapper
 from sb3_branching.ppo.buffers import BranchDictRolloutBuffer, BranchRolloutBuffer, _BranchBufferMixin
 from sb3_branching.ppo.policies import BranchingPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
-__all__ = ["BPPO"]
+__all__ = ["BPPO", "clipped_surrogate_loss"]
 
 SelfBPPO = TypeVar("SelfBPPO", bound="BPPO")
 
 BRANCH_LOSSES = ("mean", "joint")
+
+
+def clipped_surrogate_loss(
+    log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.Tensor, clip_range: float
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    PPO's clipped surrogate, averaged over the batch and over columns.
+
+    With one column per branch this is the first term of thesis eq. 4.2.5,
+    ``-(1/N) sum_d E_t[min(r_d A_t, clip(r_d, 1 - eps, 1 + eps) A_t)]``; with a single column of summed
+    log-probabilities it is standard PPO.
+
+    :param log_prob: new log-probabilities, ``(batch, n_columns)``
+    :param old_log_prob: log-probabilities under the collecting policy, same shape
+    :param advantages: advantages, ``(batch,)``
+    :param clip_range: epsilon
+    :return: the loss (to minimise) and the ratios
+    """
+    ratio = th.exp(log_prob - old_log_prob)
+    adv = advantages.unsqueeze(1)
+    surrogate = th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
+    return -surrogate.mean(), ratio
 
 
 class BPPO(PPO):
@@ -167,16 +189,17 @@ class BPPO(PPO):
                 log_prob = branch_log_prob.sum(dim=1)
                 joint_ratio = th.exp(log_prob - rollout_data.old_log_prob)
                 if per_branch:
-                    # eq. 4.2.5: per-branch ratios and clipped surrogates, averaged over branches
-                    ratio = th.exp(branch_log_prob - rollout_data.old_branch_log_prob)
-                    adv = advantages.unsqueeze(1)
+                    # eq. 4.2.5: per-branch ratios and clipped surrogates, entropies averaged over branches
+                    policy_loss, ratio = clipped_surrogate_loss(
+                        branch_log_prob, rollout_data.old_branch_log_prob, advantages, clip_range
+                    )
                     entropy = branch_entropy.mean(dim=1)
                     branch_clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
                 else:
-                    ratio, adv = joint_ratio, advantages
+                    policy_loss, _ = clipped_surrogate_loss(
+                        log_prob.unsqueeze(1), rollout_data.old_log_prob.unsqueeze(1), advantages, clip_range
+                    )
                     entropy = branch_entropy.sum(dim=1)
-                surrogate = th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
-                policy_loss = -surrogate.mean()
 
                 if clip_range_vf is None:
                     values_pred = values

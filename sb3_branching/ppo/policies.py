@@ -7,13 +7,13 @@ from typing import Any, Sequence
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import hybrid_layout
-from sb3_branching.common.torch_layers import default_features_extractor
+from sb3_branching.common.torch_layers import MlpTrunk, default_features_extractor
 
 __all__ = ["BranchingPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy"]
 
@@ -22,14 +22,17 @@ class BranchingPolicy(ActorCriticPolicy):
     """
     Actor-critic policy with action branching, usable by stock ``stable_baselines3.PPO`` / ``A2C`` and by BPPO.
 
-    * Trunk (shared by default), chosen from the observation space unless ``features_extractor_class`` is given:
-      Dict -> image keys through the thesis CNN (32,7,3)(64,4,2)(64,3,1) and other keys through FC -> 64, all
-      concatenated (3136 + 64 = 3200 for ``{"pov": 64x64x3, "vector": (2,)}``); image Box -> the thesis CNN;
-      anything else -> an MLP (64, 64).
-    * Value head: ``net_arch["vf"]`` (default ``[128]``) then 1 output.
-    * One branch per action coordinate: optional shared ``net_arch["pi"]`` layers (default none), then
-      ``branch_net_arch`` (default ``[128]``) and the branch output: logits (Categorical) for a discrete coordinate,
+    * Trunk (shared by default), chosen from the observation space unless ``features_extractor_class`` is given.
+      Pixel observations get the thesis network (4.3): Dict -> image keys through the thesis CNN
+      (32,7,3)(64,4,2)(64,3,1) and other keys through FC -> 64, all concatenated (3136 + 64 = 3200 for
+      ``{"pov": 64x64x3, "vector": (2,)}``); image Box -> the thesis CNN. ReLU activations.
+    * Value head: ``net_arch["vf"]`` (pixels: ``[128]``) then 1 output.
+    * One branch per action coordinate: optional shared ``net_arch["pi"]`` layers (pixels: none), then
+      ``branch_net_arch`` (pixels: ``[128]``) and the branch output: logits (Categorical) for a discrete coordinate,
       the Gaussian mean for a continuous one (see :class:`~sb3_branching.HybridDistribution`).
+    * Flat (non-image) observations get SB3's ``MlpPolicy`` defaults instead, which train far more reliably on
+      small vector tasks: separate Tanh MLPs ``pi=[64, 64]`` and ``vf=[64, 64]`` and linear branch outputs
+      (``branch_net_arch=[]``). Every default can be overridden with the arguments below.
 
     The action space is a :class:`~sb3_branching.HybridBox`; plain ``Discrete``/``MultiDiscrete``/``MultiBinary``
     are all-discrete and plain ``Box`` all-continuous hybrids.
@@ -37,8 +40,8 @@ class BranchingPolicy(ActorCriticPolicy):
     :param observation_space: observation space
     :param action_space: action space
     :param lr_schedule: learning rate schedule
-    :param net_arch: ``dict(pi=[...], vf=[...])`` layers after the trunk (default ``dict(pi=[], vf=[128])``)
-    :param activation_fn: activation function (default ReLU, as in the thesis)
+    :param net_arch: ``dict(pi=[...], vf=[...])`` layers after the trunk (``None``: see above)
+    :param activation_fn: activation function (``None``: ReLU for pixels as in the thesis, Tanh otherwise)
     :param ortho_init: orthogonal initialisation (branch outputs with gain 0.01, as SB3 does for its action net)
     :param use_sde: not supported (raises)
     :param log_std_init: initial log std of learned Gaussian branches
@@ -52,7 +55,7 @@ class BranchingPolicy(ActorCriticPolicy):
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments
     :param fixed_std: a fixed Gaussian std for every continuous branch (thesis: 1.0); ``None`` learns ``log_std``
-    :param branch_net_arch: hidden layers of every branch head
+    :param branch_net_arch: hidden layers of every branch head (``None``: ``[128]`` for pixels, ``[]`` otherwise)
     """
 
     def __init__(
@@ -61,7 +64,7 @@ class BranchingPolicy(ActorCriticPolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule,
         net_arch: list[int] | dict[str, list[int]] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
+        activation_fn: type[nn.Module] | None = None,
         ortho_init: bool = True,
         use_sde: bool = False,
         log_std_init: float = 0.0,
@@ -75,7 +78,7 @@ class BranchingPolicy(ActorCriticPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         fixed_std: float | None = None,
-        branch_net_arch: Sequence[int] = (128,),
+        branch_net_arch: Sequence[int] | None = None,
     ):
         if use_sde:
             raise ValueError("BranchingPolicy does not support use_sde=True: its Gaussian branches use a plain std")
@@ -85,11 +88,16 @@ class BranchingPolicy(ActorCriticPolicy):
                 "HybridBox bounds instead"
             )
         nvec, n_continuous = hybrid_layout(action_space)
+        defaults = self._default_architecture(observation_space, normalize_images)
         if features_extractor_class is None:
-            features_extractor_class, default_kwargs = default_features_extractor(observation_space, normalize_images)
-            features_extractor_kwargs = {**default_kwargs, **(features_extractor_kwargs or {})}
+            features_extractor_class = defaults["features_extractor_class"]
+            features_extractor_kwargs = {**defaults["features_extractor_kwargs"], **(features_extractor_kwargs or {})}
         if net_arch is None:
-            net_arch = dict(pi=[], vf=[128])
+            net_arch = defaults["net_arch"]
+        if activation_fn is None:
+            activation_fn = defaults["activation_fn"]
+        if branch_net_arch is None:
+            branch_net_arch = defaults["branch_net_arch"]
         self.nvec = nvec
         self.n_continuous = n_continuous
         self.fixed_std = fixed_std
@@ -112,6 +120,26 @@ class BranchingPolicy(ActorCriticPolicy):
             normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
+        )
+
+    @staticmethod
+    def _default_architecture(observation_space: spaces.Space, normalize_images: bool) -> dict[str, Any]:
+        """Thesis architecture for pixel observations, SB3's MlpPolicy architecture for the rest."""
+        extractor, extractor_kwargs = default_features_extractor(observation_space, normalize_images)
+        if extractor is MlpTrunk:
+            return dict(
+                features_extractor_class=FlattenExtractor,
+                features_extractor_kwargs={},
+                net_arch=dict(pi=[64, 64], vf=[64, 64]),
+                activation_fn=nn.Tanh,
+                branch_net_arch=[],
+            )
+        return dict(
+            features_extractor_class=extractor,
+            features_extractor_kwargs=extractor_kwargs,
+            net_arch=dict(pi=[], vf=[128]),
+            activation_fn=nn.ReLU,
+            branch_net_arch=[128],
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -152,7 +180,13 @@ class BranchingPolicy(ActorCriticPolicy):
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> HybridDistribution:
-        return self.action_dist.proba_distribution(self.action_net(latent_pi), getattr(self, "log_std", None))
+        return self.action_dist.proba_distribution(self.action_net.forward_padded(latent_pi), getattr(self, "log_std", None))
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Actions, values and joint log-probabilities (sampling noise reused for the log-probability)."""
+        latent_pi, latent_vf = self._latents(obs)
+        actions, log_prob = self._get_action_dist_from_latent(latent_pi).sample_and_log_prob(deterministic)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob  # type: ignore[misc]
 
     def _latents(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)

@@ -1,0 +1,226 @@
+from collections import OrderedDict
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.env_checker import check_env
+
+from sb3_branching import HybridActionWrapper, HybridBox
+from sb3_branching.common.wrappers import ActionCodec
+from sb3_branching.envs.toy import HybridTargetEnv
+
+
+class ActionSpaceEnv(gym.Env):
+    """Records the native actions it receives."""
+
+    def __init__(self, action_space: spaces.Space):
+        self.action_space = action_space
+        self.observation_space = spaces.Box(-1, 1, (2,), dtype=np.float32)
+        self.received: list = []
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        assert self.action_space.contains(action), action
+        self.received.append(action)
+        return np.zeros(2, dtype=np.float32), 0.0, False, len(self.received) % 5 == 0, {}
+
+
+def assert_native_equal(a, b):
+    if isinstance(a, dict):
+        assert list(a) == list(b)
+        for k in a:
+            assert_native_equal(a[k], b[k])
+    elif isinstance(a, tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_native_equal(x, y)
+    else:
+        np.testing.assert_allclose(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), rtol=1e-6)
+        assert np.asarray(a).shape == np.asarray(b).shape
+
+
+SPACES = {
+    "dict": spaces.Dict({"forward": spaces.Discrete(2), "camera": spaces.Box(-180, 180, (2,)), "jump": spaces.Discrete(2)}),
+    "nested_dict": spaces.Dict(
+        {"move": spaces.Dict({"forward": spaces.Discrete(2), "turn": spaces.Box(-1, 1, ())}), "place": spaces.Discrete(3, start=-1)}
+    ),
+    "tuple": spaces.Tuple((spaces.Discrete(4), spaces.Box(0, 1, (3,)), spaces.MultiBinary(2))),
+    "multidiscrete_start": spaces.MultiDiscrete([3, 5], start=[-1, 10]),
+    "multidiscrete_2d": spaces.MultiDiscrete(np.array([[2, 3], [4, 5]])),
+    "multibinary": spaces.MultiBinary(4),
+    "box": spaces.Box(-2, 3, (2, 2)),
+    "int_box": spaces.Box(-2, 2, (3,), dtype=np.int64),
+    "discrete_start": spaces.Discrete(5, start=3),
+    "tuple_in_dict": spaces.Dict({"a": spaces.Tuple((spaces.Discrete(2), spaces.Box(-1, 1, (1,)))), "b": spaces.MultiBinary(1)}),
+}
+
+
+@pytest.mark.parametrize("name", list(SPACES))
+def test_round_trip_decode_encode(name):
+    space = SPACES[name]
+    space.seed(1)
+    codec = ActionCodec(space)
+    for _ in range(50):
+        native = space.sample()
+        flat = codec.encode(native)
+        assert codec.space.contains(flat)
+        decoded = codec.decode(flat)
+        assert space.contains(decoded), (decoded, space)
+        assert_native_equal(decoded, native)
+        np.testing.assert_allclose(codec.encode(decoded), flat)
+
+
+@pytest.mark.parametrize("name", list(SPACES))
+def test_flat_samples_decode_into_native_space(name):
+    space = SPACES[name]
+    codec = ActionCodec(space)
+    codec.space.seed(3)
+    for _ in range(50):
+        flat = codec.space.sample()
+        native = codec.decode(flat)
+        assert space.contains(native)
+        np.testing.assert_allclose(codec.encode(native), flat, rtol=1e-6)
+
+
+def test_layout_discrete_first_and_branch_names():
+    codec = ActionCodec(SPACES["dict"])
+    # gymnasium sorts plain dict keys: camera, forward, jump; discrete coordinates come first
+    assert codec.branch_names == ["forward", "jump", "camera[0]", "camera[1]"]
+    assert isinstance(codec.space, HybridBox)
+    assert codec.space.nvec.tolist() == [2, 2] and codec.space.n_continuous == 2
+    nested = ActionCodec(SPACES["nested_dict"])
+    assert nested.branch_names == ["move.forward", "place", "move.turn"]
+    assert ActionCodec(SPACES["tuple"]).branch_names == ["0", "2[0]", "2[1]", "1[0]", "1[1]", "1[2]"]
+    assert ActionCodec(SPACES["multidiscrete_2d"]).branch_names == ["action[0,0]", "action[0,1]", "action[1,0]", "action[1,1]"]
+
+
+def test_ordered_dict_and_order_argument():
+    space = spaces.Dict(OrderedDict([("z", spaces.Discrete(2)), ("a", spaces.Discrete(3)), ("m", spaces.Box(-1, 1, (1,)))]))
+    assert ActionCodec(space).branch_names == ["z", "a", "m[0]"]
+    codec = ActionCodec(space, order=["m", "a", "z"])
+    assert codec.branch_names == ["a", "z", "m[0]"]
+    assert codec.space.nvec.tolist() == [3, 2]
+    native = codec.decode(np.array([2, 1, 0.5], dtype=np.float32))
+    assert native["a"] == 2 and native["z"] == 1 and native["m"][0] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="missing"):
+        ActionCodec(space, order=["a", "z"])
+    with pytest.raises(ValueError, match="unknown"):
+        ActionCodec(space, order=["a", "z", "m", "q"])
+
+
+def test_decode_rounds_and_clips():
+    codec = ActionCodec(SPACES["dict"])
+    native = codec.decode(np.array([0.7, 5.0, 200.0, -1e6], dtype=np.float32))
+    assert native["forward"] == 1 and native["jump"] == 1
+    np.testing.assert_array_equal(native["camera"], [180.0, -180.0])
+    native = codec.decode(np.array([-3.0, np.nan, 0.0, 0.0], dtype=np.float32))
+    assert native["forward"] == 0 and native["jump"] == 0
+
+
+def test_decode_and_encode_batches():
+    codec = ActionCodec(SPACES["tuple"])
+    flats = np.stack([codec.space.sample() for _ in range(7)])
+    natives = codec.decode(flats)
+    assert natives[0].shape == (7,) and natives[1].shape == (7, 3) and natives[2].shape == (7, 2)
+    np.testing.assert_allclose(codec.encode(natives), flats, rtol=1e-6)
+    single = codec.decode(flats[3])
+    assert np.asarray(single[1]).shape == (3,)
+
+
+def test_multidiscrete_start_is_honoured():
+    codec = ActionCodec(SPACES["multidiscrete_start"])
+    np.testing.assert_array_equal(codec.space.high, [2, 4])
+    np.testing.assert_array_equal(codec.decode(np.array([0, 4], dtype=np.float32)), [-1, 14])
+    np.testing.assert_array_equal(codec.encode(np.array([1, 10])), [2, 0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    nvec=st.lists(st.integers(1, 6), min_size=0, max_size=4),
+    bounds=st.lists(st.tuples(st.floats(-100, 100), st.floats(0.01, 50)), min_size=0, max_size=3),
+    seed=st.integers(0, 10_000),
+)
+def test_property_round_trip(nvec, bounds, seed):
+    leaves = {f"d{i}": spaces.Discrete(n, start=i - 1) for i, n in enumerate(nvec)}
+    leaves.update({f"c{i}": spaces.Box(lo, lo + width, (1,), dtype=np.float32) for i, (lo, width) in enumerate(bounds)})
+    if not leaves:
+        return
+    space = spaces.Dict(leaves, seed=seed)
+    codec = ActionCodec(space)
+    assert codec.space.n_discrete == len(nvec) and codec.space.n_continuous == len(bounds)
+    native = space.sample()
+    assert_native_equal(codec.decode(codec.encode(native)), native)
+    rng = np.random.default_rng(seed)
+    flat = rng.uniform(-10, 10, size=codec.space.shape).astype(np.float32)
+    assert space.contains(codec.decode(flat))
+
+
+def test_unbounded_box_needs_bounds():
+    space = spaces.Dict({"turn": spaces.Box(-np.inf, np.inf, (1,)), "fire": spaces.Discrete(2)})
+    with pytest.raises(ValueError, match="'turn'.*unbounded.*continuous_bounds"):
+        HybridActionWrapper(ActionSpaceEnv(space))
+    env = HybridActionWrapper(ActionSpaceEnv(space), continuous_bounds=(-10, 10))
+    np.testing.assert_array_equal(env.action_space.continuous_high, [10])
+    env = HybridActionWrapper(ActionSpaceEnv(space), continuous_bounds={"turn": (-5, 5)})
+    np.testing.assert_array_equal(env.action_space.continuous_low, [-5])
+    env.reset()
+    env.step(np.array([1, 99.0], dtype=np.float32))
+    assert env.unwrapped.received[-1]["turn"][0] == 5.0
+
+
+@pytest.mark.parametrize(
+    "bounds,match",
+    [({"nope": (0, 1)}, "unknown"), ({"fire": (0, 1)}, "discrete"), ((0, 1, 2), "pair"), ({"turn": ([0, 0], [1, 1])}, "shape")],
+)
+def test_bad_continuous_bounds(bounds, match):
+    space = spaces.Dict({"turn": spaces.Box(-np.inf, np.inf, (1,)), "fire": spaces.Discrete(2)})
+    with pytest.raises(ValueError, match=match):
+        ActionCodec(space, continuous_bounds=bounds)
+
+
+@pytest.mark.parametrize(
+    "leaf",
+    [spaces.Text(5), spaces.Graph(spaces.Box(0, 1, (2,)), None), spaces.Sequence(spaces.Discrete(2))],
+)
+def test_unsupported_leaf_types(leaf):
+    with pytest.raises(TypeError, match="'bad'.*unsupported"):
+        ActionCodec(spaces.Dict({"ok": spaces.Discrete(2), "bad": leaf}))
+
+
+def test_wrapping_twice_is_refused():
+    env = HybridActionWrapper(HybridTargetEnv())
+    with pytest.raises(TypeError, match="already a HybridBox"):
+        HybridActionWrapper(env)
+
+
+def test_encode_errors_name_the_leaf():
+    codec = ActionCodec(SPACES["nested_dict"])
+    with pytest.raises(ValueError, match="missing key 'move.turn'"):
+        codec.encode({"move": {"forward": 1}, "place": 0})
+    with pytest.raises(ValueError, match="'place' value out of range"):
+        codec.encode({"move": {"forward": 1, "turn": 0.0}, "place": 7})
+    with pytest.raises(ValueError, match="'move.turn' has batch shape"):
+        codec.encode({"move": {"forward": 1, "turn": np.zeros(3)}, "place": 0})
+    with pytest.raises(ValueError, match="last dimension 3"):
+        codec.decode(np.zeros(4))
+
+
+@pytest.mark.parametrize("name", ["dict", "nested_dict", "tuple", "multidiscrete_start", "multibinary", "box"])
+def test_check_env_passes_on_wrapped_env(name):
+    env = HybridActionWrapper(ActionSpaceEnv(SPACES[name]))
+    check_env(env, warn=False)
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(env.action_space.sample())
+    assert all(SPACES[name].contains(a) for a in env.unwrapped.received)
+
+
+def test_check_env_on_toy_tasks():
+    check_env(HybridActionWrapper(HybridTargetEnv()), warn=False)
+    check_env(HybridActionWrapper(HybridTargetEnv(obs_mode="dict")), warn=False)
