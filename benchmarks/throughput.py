@@ -60,9 +60,15 @@ def builders(obs_mode: str, ppo_kwargs: dict[str, Any]) -> dict[str, Callable[[]
         stock_kwargs = {}
         stock_policy = "MlpPolicy"
     return {
-        "stock PPO relaxed (reference)": lambda: PPO(stock_policy, make_env(obs_mode, True), policy_kwargs=stock_kwargs, **ppo_kwargs),
-        "stock PPO + BranchingPolicy": lambda: PPO(BranchingPolicy, make_env(obs_mode, False), policy_kwargs=branch_kwargs, **ppo_kwargs),
-        "BPPO branch_loss=mean": lambda: BPPO("MultiInputPolicy", make_env(obs_mode, False), policy_kwargs=branch_kwargs, **ppo_kwargs),
+        "stock PPO relaxed (reference)": lambda: PPO(
+            stock_policy, make_env(obs_mode, True), policy_kwargs=stock_kwargs, **ppo_kwargs
+        ),
+        "stock PPO + BranchingPolicy": lambda: PPO(
+            BranchingPolicy, make_env(obs_mode, False), policy_kwargs=branch_kwargs, **ppo_kwargs
+        ),
+        "BPPO branch_loss=mean": lambda: BPPO(
+            "MultiInputPolicy", make_env(obs_mode, False), policy_kwargs=branch_kwargs, **ppo_kwargs
+        ),
     }
 
 

@@ -2,11 +2,11 @@
 
 import os
 
+from sb3_branching import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import HybridBox
 from sb3_branching.common.wrappers import HybridActionWrapper
 from sb3_branching.ppo import BPPO, BranchingPolicy
-from sb3_branching import envs  # noqa: F401  (registers the gymnasium ids)
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()

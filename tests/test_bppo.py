@@ -31,7 +31,9 @@ def test_clipped_surrogate_per_branch_against_hand_computation():
     assert loss.item() == pytest.approx(expected, rel=1e-6)
     np.testing.assert_allclose(ratio.numpy(), ratios, rtol=1e-6)
     # the joint variant on the same numbers: r = product of branch ratios
-    joint, _ = clipped_surrogate_loss(new.sum(1, keepdim=True), old.sum(1, keepdim=True), th.tensor(adv, dtype=th.float32), clip)
+    joint, _ = clipped_surrogate_loss(
+        new.sum(1, keepdim=True), old.sum(1, keepdim=True), th.tensor(adv, dtype=th.float32), clip
+    )
     r0, r1 = 1.5 * 0.9, 0.7 * 1.1
     expected_joint = -np.mean([min(r0 * 2, 1.2 * 2), min(-r1, -0.8)])
     assert joint.item() == pytest.approx(expected_joint, rel=1e-6)
@@ -40,7 +42,15 @@ def test_clipped_surrogate_per_branch_against_hand_computation():
 def _single_batch_model(branch_loss, ent_coef=0.1, vf_coef=0.5):
     env = make_toy(seed=0)
     model = BPPO(
-        "MlpPolicy", env, branch_loss=branch_loss, n_steps=32, batch_size=32, n_epochs=1, ent_coef=ent_coef, vf_coef=vf_coef, seed=0
+        "MlpPolicy",
+        env,
+        branch_loss=branch_loss,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        ent_coef=ent_coef,
+        vf_coef=vf_coef,
+        seed=0,
     )
     model.set_logger(configure(None, ["csv"]))
     return model
@@ -60,8 +70,12 @@ def test_train_loss_matches_equation(branch_loss):
         with th.no_grad():
             values, blp, bent = model.policy.evaluate_branches(obs, actions)
         captured.update(
-            values=values.flatten(), blp=blp, bent=bent, adv=th.as_tensor(buf.advantages.reshape(-1)),
-            returns=th.as_tensor(buf.returns.reshape(-1)), old=th.as_tensor(buf.log_probs.reshape(-1)),
+            values=values.flatten(),
+            blp=blp,
+            bent=bent,
+            adv=th.as_tensor(buf.advantages.reshape(-1)),
+            returns=th.as_tensor(buf.returns.reshape(-1)),
+            old=th.as_tensor(buf.log_probs.reshape(-1)),
         )
         original_train()
         captured["loss"] = model.logger.name_to_value["train/loss"]
@@ -114,7 +128,7 @@ def test_segmented_gae_hand_computation():
     starts = np.zeros((4, 1))
     last_v, dones = np.array([1.0]), np.array([0])
     adv = segmented_gae(r, v, starts, last_v, dones, g, lam, segment_length=2)
-    d = lambda t, next_v: r[t, 0] + g * next_v - v[t, 0]  # noqa: E731
+    d = lambda t, next_v: r[t, 0] + g * next_v - v[t, 0]
     a1 = d(1, v[2, 0])  # segment end: bootstrapped with V(s_2), not continued
     a0 = d(0, v[1, 0]) + g * lam * a1
     a3 = d(3, last_v[0])

@@ -81,7 +81,7 @@ def test_mode_and_sampling_frequencies():
 
 
 def test_non_integral_and_out_of_range_discrete_actions_are_rounded_and_clipped():
-    dist, params, log_std = make()
+    dist, _, _ = make()
     a = dist.mode().clone()
     b = a.clone()
     b[:, 0] += 0.3

@@ -95,7 +95,9 @@ def test_overrides_are_honoured():
     assert fixed.policy.action_dist.fixed_std == 1.0
 
 
-@pytest.mark.parametrize("kwargs,match", [(dict(use_sde=True), "use_sde"), (dict(policy_kwargs=dict(squash_output=True)), "squash_output")])
+@pytest.mark.parametrize(
+    "kwargs,match", [(dict(use_sde=True), "use_sde"), (dict(policy_kwargs=dict(squash_output=True)), "squash_output")]
+)
 def test_unsupported_options_are_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         PPO(BranchingPolicy, make_toy(), n_steps=16, batch_size=16, **kwargs)

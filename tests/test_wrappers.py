@@ -48,7 +48,10 @@ def assert_native_equal(a, b):
 SPACES = {
     "dict": spaces.Dict({"forward": spaces.Discrete(2), "camera": spaces.Box(-180, 180, (2,)), "jump": spaces.Discrete(2)}),
     "nested_dict": spaces.Dict(
-        {"move": spaces.Dict({"forward": spaces.Discrete(2), "turn": spaces.Box(-1, 1, ())}), "place": spaces.Discrete(3, start=-1)}
+        {
+            "move": spaces.Dict({"forward": spaces.Discrete(2), "turn": spaces.Box(-1, 1, ())}),
+            "place": spaces.Discrete(3, start=-1),
+        }
     ),
     "tuple": spaces.Tuple((spaces.Discrete(4), spaces.Box(0, 1, (3,)), spaces.MultiBinary(2))),
     "multidiscrete_start": spaces.MultiDiscrete([3, 5], start=[-1, 10]),
@@ -57,7 +60,9 @@ SPACES = {
     "box": spaces.Box(-2, 3, (2, 2)),
     "int_box": spaces.Box(-2, 2, (3,), dtype=np.int64),
     "discrete_start": spaces.Discrete(5, start=3),
-    "tuple_in_dict": spaces.Dict({"a": spaces.Tuple((spaces.Discrete(2), spaces.Box(-1, 1, (1,)))), "b": spaces.MultiBinary(1)}),
+    "tuple_in_dict": spaces.Dict(
+        {"a": spaces.Tuple((spaces.Discrete(2), spaces.Box(-1, 1, (1,)))), "b": spaces.MultiBinary(1)}
+    ),
 }
 
 
@@ -176,7 +181,12 @@ def test_unbounded_box_needs_bounds():
 
 @pytest.mark.parametrize(
     "bounds,match",
-    [({"nope": (0, 1)}, "unknown"), ({"fire": (0, 1)}, "discrete"), ((0, 1, 2), "pair"), ({"turn": ([0, 0], [1, 1])}, "shape")],
+    [
+        ({"nope": (0, 1)}, "unknown"),
+        ({"fire": (0, 1)}, "discrete"),
+        ((0, 1, 2), "pair"),
+        ({"turn": ([0, 0], [1, 1])}, "shape"),
+    ],
 )
 def test_bad_continuous_bounds(bounds, match):
     space = spaces.Dict({"turn": spaces.Box(-np.inf, np.inf, (1,)), "fire": spaces.Discrete(2)})

@@ -49,14 +49,14 @@ class HybridBox(spaces.Box):
         if low_arr.shape != high_arr.shape:
             raise ValueError(f"HybridBox: low has shape {low_arr.shape} but high has shape {high_arr.shape}")
         if not (np.all(np.isfinite(low_arr)) and np.all(np.isfinite(high_arr))):
-            raise ValueError("HybridBox: continuous bounds must be finite (got low=%s, high=%s)" % (low_arr, high_arr))
+            raise ValueError(f"HybridBox: continuous bounds must be finite (got low={low_arr}, high={high_arr})")
         if np.any(low_arr > high_arr):
             raise ValueError(f"HybridBox: low must be <= high, got low={low_arr}, high={high_arr}")
         if len(nvec_arr) + len(low_arr) == 0:
             raise ValueError("HybridBox: needs at least one discrete or continuous coordinate")
         self.nvec = nvec_arr
-        self.n_discrete = int(len(nvec_arr))
-        self.n_continuous = int(len(low_arr))
+        self.n_discrete = len(nvec_arr)
+        self.n_continuous = len(low_arr)
         self.continuous_low = low_arr
         self.continuous_high = high_arr
         full_low = np.concatenate([np.zeros(self.n_discrete, dtype=np.float32), low_arr])

@@ -14,9 +14,9 @@ from torch import nn
 
 __all__ = [
     "BranchHeads",
-    "ThesisCNN",
     "BranchingCombinedExtractor",
     "MlpTrunk",
+    "ThesisCNN",
     "default_features_extractor",
 ]
 
@@ -53,7 +53,9 @@ class ThesisCNN(BaseFeaturesExtractor):
                 ) from exc
         super().__init__(observation_space, features_dim or n_flat)
         self.cnn = cnn
-        self.linear: nn.Module = nn.Identity() if features_dim is None else nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+        self.linear: nn.Module = (
+            nn.Identity() if features_dim is None else nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+        )
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.linear(self.cnn(observations))
@@ -68,7 +70,9 @@ class MlpTrunk(BaseFeaturesExtractor):
     :param activation_fn: activation after each layer
     """
 
-    def __init__(self, observation_space: gym.Space, net_arch: Sequence[int] = (64, 64), activation_fn: type[nn.Module] = nn.ReLU):
+    def __init__(
+        self, observation_space: gym.Space, net_arch: Sequence[int] = (64, 64), activation_fn: type[nn.Module] = nn.ReLU
+    ):
         in_dim = get_flattened_obs_dim(observation_space)
         layers: list[nn.Module] = [nn.Flatten()]
         for size in net_arch:

@@ -29,7 +29,14 @@ class HybridTargetEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, n_buttons: int = 3, episode_length: int = 8, obs_mode: str = "vector", image_size: int = 64, render_mode: str | None = None):
+    def __init__(
+        self,
+        n_buttons: int = 3,
+        episode_length: int = 8,
+        obs_mode: str = "vector",
+        image_size: int = 64,
+        render_mode: str | None = None,
+    ):
         if obs_mode not in ("vector", "dict"):
             raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         self.n_buttons = n_buttons

@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.type_aliases import TensorDict
 
-__all__ = ["segmented_gae", "BranchRolloutBuffer", "BranchDictRolloutBuffer", "BranchRolloutBufferSamples"]
+__all__ = ["BranchDictRolloutBuffer", "BranchRolloutBuffer", "BranchRolloutBufferSamples", "segmented_gae"]
 
 
 class BranchRolloutBufferSamples(NamedTuple):
@@ -112,7 +112,9 @@ class _BranchBufferMixin:
         with th.no_grad():
             for start in range(0, total, chunk_size):
                 end = min(start + chunk_size, total)
-                _, branch_lp, _ = policy.evaluate_branches(self._flat_observations(start, end), self.to_torch(actions[start:end]))  # type: ignore[attr-defined]
+                _, branch_lp, _ = policy.evaluate_branches(
+                    self._flat_observations(start, end), self.to_torch(actions[start:end])
+                )  # type: ignore[attr-defined]
                 out[start:end] = branch_lp.cpu().numpy()
         self.old_branch_log_prob = out.reshape(self.buffer_size, self.n_envs, self.n_branches)  # type: ignore[attr-defined]
 

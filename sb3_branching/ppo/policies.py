@@ -15,7 +15,7 @@ from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import hybrid_layout
 from sb3_branching.common.torch_layers import MlpTrunk, default_features_extractor
 
-__all__ = ["BranchingPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy"]
+__all__ = ["BranchingPolicy", "CnnPolicy", "MlpPolicy", "MultiInputPolicy"]
 
 
 class BranchingPolicy(ActorCriticPolicy):
