@@ -4,8 +4,12 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
+# minerl's Python package (old gym 0.19, no Minecraft) lives in its own venv, never in $(VENV); see ../shared/MINERL.md
+MINERL_VENV ?= .venv-minerl
+MINERL_PY := $(MINERL_VENV)/bin/python
+MINERL_STAMP := $(MINERL_VENV)/.installed
 
-.PHONY: install test test-slow lint train bench clean
+.PHONY: install test test-minerl test-slow lint train bench clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,9 +20,23 @@ $(STAMP): setup.cfg pyproject.toml
 
 install: $(STAMP)
 
-## Default test suite (what CI runs): everything not marked slow.
+## Default test suite (what CI runs): everything not marked slow, then tests/minerl in the minerl venv.
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests
+	$(MAKE) --no-print-directory test-minerl
+
+## minerl 0.4.4 (READTHEDOCS=1 skips its Minecraft build) + gym 0.19, then this package and its deps (torch, SB3,
+## gymnasium) in the same venv, so tests/minerl run the adapters against minerl's real spaces and fake env.
+$(MINERL_STAMP): setup.cfg pyproject.toml
+	test -x $(MINERL_PY) || $(PYTHON) -m venv $(MINERL_VENV)
+	$(MINERL_PY) -m pip install -q "setuptools==57.5.0" "wheel<0.40" "packaging<22"
+	$(MINERL_PY) -m pip install -q --no-build-isolation gym==0.19.0
+	READTHEDOCS=1 $(MINERL_PY) -m pip install -q --no-build-isolation minerl==0.4.4
+	$(MINERL_PY) -m pip install -q torch==2.13.0 -e . "pytest>=8"
+	touch $(MINERL_STAMP)
+
+test-minerl: $(MINERL_STAMP)
+	$(MINERL_PY) -m pytest -q -m "not slow" tests/minerl
 
 ## Long learning checks.
 test-slow: $(STAMP)
@@ -29,10 +47,10 @@ lint: $(STAMP)
 
 ## Train the default job and save a zip under logs/.
 train: $(STAMP)
-	$(PY) -m sb3_branching.train_default --out logs/
+	$(PY) -m sb3_branching.quickstart --out logs/
 
 bench: $(STAMP)
 	$(PY) benchmarks/throughput.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) $(MINERL_VENV) .pytest_cache .ruff_cache *.egg-info

@@ -28,7 +28,7 @@ class _Leaf:
     start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     low: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
     high: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
-    index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    index: slice = field(default_factory=lambda: slice(0, 0))
 
     @property
     def size(self) -> int:
@@ -147,7 +147,7 @@ class ActionCodec:
         self._by_name = {leaf.name: leaf for leaf in self.leaves}
         pos = 0
         for leaf in self.leaves:
-            leaf.index = np.arange(pos, pos + leaf.size)
+            leaf.index = slice(pos, pos + leaf.size)
             pos += leaf.size
         disc = [leaf for leaf in self.leaves if leaf.discrete]
         cont = [leaf for leaf in self.leaves if not leaf.discrete]
@@ -157,6 +157,8 @@ class ActionCodec:
             np.concatenate([leaf.high for leaf in cont]) if cont else np.zeros(0, np.float32),
         )
         self.branch_names = [n for leaf in self.leaves for n in leaf.coordinate_names()]
+        self._d_max = (self.space.nvec - 1).astype(np.float32)
+        self._d_start = np.concatenate([leaf.start for leaf in disc]) if disc else np.zeros(0, np.int64)
 
     @staticmethod
     def _is_unbounded_box(space: spaces.Space) -> bool:
@@ -180,20 +182,10 @@ class ActionCodec:
         return name
 
     # --- decoding -----------------------------------------------------------------------------------------------
-    def _decode_leaf(self, leaf: _Leaf, flat: np.ndarray, batch: tuple[int, ...]) -> Any:
-        v = flat[..., leaf.index]
-        if leaf.discrete:
-            d = np.clip(np.rint(np.nan_to_num(v, nan=0.0)), 0, leaf.nvec - 1).astype(np.int64) + leaf.start
-            if isinstance(leaf.space, spaces.Discrete):
-                out = d.reshape(batch)
-                return np.int64(out) if batch == () else out
-            return d.reshape(batch + leaf.shape).astype(leaf.space.dtype)
-        c = np.clip(v, leaf.low, leaf.high)
-        return c.reshape(batch + leaf.shape).astype(leaf.space.dtype)
-
     def decode(self, flat: np.ndarray) -> Any:
         """
-        Flat hybrid vector(s) to the native action: discrete coordinates rounded and clipped, continuous clipped.
+        Flat hybrid vector(s) to the native action: discrete coordinates rounded and clipped (NaN -> 0),
+        continuous ones clipped to their bounds (NaN -> low).
 
         :param flat: array of shape ``(n,)`` or ``(batch..., n)``
         :return: the native action (with the same leading batch dimensions on every leaf)
@@ -203,7 +195,20 @@ class ActionCodec:
         if flat.ndim == 0 or flat.shape[-1] != n:
             raise ValueError(f"Expected a flat hybrid action with last dimension {n}, got shape {flat.shape}")
         batch = flat.shape[:-1]
-        values = {leaf.name: self._decode_leaf(leaf, flat, batch) for leaf in self.leaves}
+        nd = self.space.n_discrete
+        # one vectorised pass over all coordinates; fmax/fmin map NaN to the bound
+        d = np.fmin(np.fmax(np.rint(flat[..., :nd]), 0.0), self._d_max).astype(np.int64) + self._d_start
+        c = np.fmin(np.fmax(flat[..., nd:], self.space.continuous_low), self.space.continuous_high)
+        values = {}
+        for leaf in self.leaves:
+            if leaf.discrete:
+                v = d[..., leaf.index]
+                if isinstance(leaf.space, spaces.Discrete):
+                    values[leaf.name] = v[..., 0] if batch else np.int64(v[0])
+                    continue
+            else:
+                v = c[..., leaf.index.start - nd : leaf.index.stop - nd]
+            values[leaf.name] = v.reshape(batch + leaf.shape).astype(leaf.space.dtype, copy=False)
         return self._build(self._structure, values)
 
     def _build(self, node: Any, values: dict[str, Any]) -> Any:
@@ -305,3 +310,419 @@ class HybridActionWrapper(gym.ActionWrapper):
 
     def action(self, action: np.ndarray) -> Any:
         return self.codec.decode(action)
+
+
+# --- RestartOnCrash -----------------------------------------------------------------------------------------------
+import logging  # noqa: E402
+import queue  # noqa: E402
+import threading  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from typing import SupportsFloat  # noqa: E402
+
+__all__ += ["EnvRestartError", "EnvTimeoutError", "RestartOnCrash"]
+
+_restart_logger = logging.getLogger(__name__)
+
+
+class EnvRestartError(RuntimeError):
+    """:class:`RestartOnCrash` gave up: the env crashed more than ``max_restarts`` times in a row."""
+
+
+class EnvTimeoutError(TimeoutError):
+    """An env call took longer than the timeout given to :class:`RestartOnCrash`."""
+
+
+class _CallWorker:
+    """One daemon thread that runs an env's calls, so that a call which hangs can be waited for with a timeout and
+    then abandoned (Python threads cannot be killed: the abandoned thread ends when the hung call returns)."""
+
+    def __init__(self, name: str):
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
+        self.thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            item = self._requests.get()
+            if item is None:
+                return
+            fn, args, kwargs, box, done = item
+            try:
+                box.append((True, fn(*args, **kwargs)))
+            except BaseException as exc:
+                box.append((False, exc))
+            finally:
+                done.set()
+
+    def call(self, timeout: float | None, what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        box: list[tuple[bool, Any]] = []
+        done = threading.Event()
+        self._requests.put((fn, args, kwargs, box, done))
+        if not done.wait(timeout):
+            raise EnvTimeoutError(f"env.{what}() did not return within {timeout} s")
+        ok, value = box[0]
+        if ok:
+            return value
+        raise value
+
+    def stop(self) -> None:
+        self._requests.put(None)
+
+
+class RestartOnCrash(gym.Wrapper):
+    """
+    Re-creates an environment that crashes or hangs (Minecraft instances do both), so that training goes on.
+
+    An exception raised by ``step`` (or a step slower than ``step_timeout`` seconds) closes the env, builds a new
+    one with ``env_fn`` and ends the current episode: the step returns the last observation, reward 0,
+    ``terminated=False``, ``truncated=True`` and ``info["env_restarted"] = True`` (with ``info["env_error"]``), and a
+    warning is logged. The next ``reset()`` then runs on the new env. An exception (or timeout) in ``reset`` restarts
+    the env and retries the reset; its ``info`` then has ``env_restarted=True``. The model and everything else outside
+    the env are untouched: a learning algorithm just sees a truncated episode.
+
+    More than ``max_restarts`` failures in a row (without a successful step between them; failing to build the new
+    env counts too) raise :class:`EnvRestartError`, chained to the last error.
+
+    Timeouts: with ``step_timeout`` or ``reset_timeout`` set, every call into the env (its creation, ``reset``,
+    ``step``) runs on one helper daemon thread per env instance and the wrapper waits for it with the timeout. A call
+    that times out is abandoned (a thread cannot be killed): the env is closed from yet another daemon thread (for
+    MineRL this kills the Minecraft process, which unblocks the hung call), dropped, and a new env gets a new helper
+    thread. This is safe for envs that keep their state in the instance (MineRL, ViZDoom): nothing is shared between
+    the abandoned call and the new env.
+
+    Put it directly around the env (inside ``Monitor`` and ``HybridActionWrapper``); the spaces of the re-created
+    env must equal the first one's.
+
+    :param env_fn: builds a fresh env (called once now and once per restart)
+    :param max_restarts: how many restarts in a row are allowed before giving up
+    :param step_timeout: seconds after which a hung ``step`` counts as a crash (``None``: wait forever)
+    :param reset_timeout: the same for ``reset`` (MineRL resets can take minutes: be generous)
+    :param close_timeout: seconds to wait for ``close()`` of a crashed env when timeouts are enabled
+    :param catch: the exception types that count as a crash (others propagate unchanged)
+    """
+
+    def __init__(
+        self,
+        env_fn: Callable[[], gym.Env],
+        max_restarts: int = 3,
+        step_timeout: float | None = None,
+        reset_timeout: float | None = None,
+        close_timeout: float = 30.0,
+        catch: tuple[type[BaseException], ...] = (Exception,),
+    ):
+        if max_restarts < 0:
+            raise ValueError(f"max_restarts must be >= 0, got {max_restarts}")
+        for name, value in (("step_timeout", step_timeout), ("reset_timeout", reset_timeout)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be positive or None, got {value}")
+        self.env_fn = env_fn
+        self.max_restarts = int(max_restarts)
+        self.step_timeout = step_timeout
+        self.reset_timeout = reset_timeout
+        self.close_timeout = close_timeout
+        self.catch = tuple(catch)
+        self._use_worker = step_timeout is not None or reset_timeout is not None
+        self._worker: _CallWorker | None = None
+        self._n_workers = 0
+        #: restarts so far (all of them) and failures since the last successful step
+        self.restart_count = 0
+        self.consecutive_failures = 0
+        env = self._create()
+        super().__init__(env)
+        self.observation_space = env.observation_space
+        self.action_space = env.action_space
+        self._last_obs: Any = None
+
+    # --- helpers ----------------------------------------------------------------------------------------------
+    def _call(self, timeout: float | None, what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        if self._worker is None:
+            return fn(*args, **kwargs)
+        return self._worker.call(timeout, what, fn, *args, **kwargs)
+
+    def _create(self) -> gym.Env:
+        if self._use_worker:
+            self._n_workers += 1
+            self._worker = _CallWorker(f"RestartOnCrash-{id(self):x}-{self._n_workers}")
+        env = self._call(self.reset_timeout, "env_fn", self.env_fn)
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"RestartOnCrash: env_fn must return a gymnasium Env, got {type(env).__name__}")
+        if hasattr(self, "env"):
+            if env.observation_space != self.observation_space or env.action_space != self.action_space:
+                raise EnvRestartError(
+                    "RestartOnCrash: the re-created env has different spaces "
+                    f"({env.observation_space}, {env.action_space}) from the first one "
+                    f"({self.observation_space}, {self.action_space})"
+                )
+        return env
+
+    def _close_crashed(self, env: gym.Env, hung: bool) -> None:
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            worker.stop()
+
+        def close() -> None:
+            try:
+                env.close()
+            except Exception as exc:
+                _restart_logger.warning("RestartOnCrash: closing the crashed env failed: %r", exc)
+
+        if not self._use_worker:
+            close()
+            return
+        closer = threading.Thread(target=close, name="RestartOnCrash-close", daemon=True)
+        closer.start()
+        closer.join(self.close_timeout)
+        if closer.is_alive():
+            _restart_logger.warning(
+                "RestartOnCrash: close() of the crashed env did not return within %s s; abandoning it%s",
+                self.close_timeout,
+                " (its hung call too)" if hung else "",
+            )
+
+    def _restart(self, where: str, error: BaseException) -> None:
+        """Close the crashed env and build a new one (retrying failed builds), or raise :class:`EnvRestartError`."""
+        crashed: gym.Env | None = self.env
+        while True:
+            self.consecutive_failures += 1
+            if self.consecutive_failures > self.max_restarts:
+                raise EnvRestartError(
+                    f"RestartOnCrash: the env failed {self.consecutive_failures} times in a row "
+                    f"(max_restarts={self.max_restarts}); last error in {where}: {error!r}"
+                ) from error
+            self.restart_count += 1
+            _restart_logger.warning(
+                "RestartOnCrash: env failed in %s (%r); restarting it (%d/%d in a row, %d in all)",
+                where,
+                error,
+                self.consecutive_failures,
+                self.max_restarts,
+                self.restart_count,
+            )
+            if crashed is not None:
+                self._close_crashed(crashed, hung=isinstance(error, EnvTimeoutError))
+                crashed = None
+            try:
+                self.env = self._create()
+                return
+            except EnvRestartError:
+                raise
+            except self.catch as exc:
+                error, where = exc, "env_fn"
+                if self._worker is not None:  # abandon the helper thread of the failed build
+                    self._worker.stop()
+                    self._worker = None
+
+    # --- gymnasium API ------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        restarted = False
+        while True:
+            try:
+                obs, info = self._call(self.reset_timeout, "reset", self.env.reset, seed=seed, options=options)
+                break
+            except self.catch as exc:
+                self._restart("reset", exc)
+                restarted = True
+        if restarted:
+            info = {**info, "env_restarted": True, "restart_count": self.restart_count}
+        self._last_obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        try:
+            obs, reward, terminated, truncated, info = self._call(self.step_timeout, "step", self.env.step, action)
+        except self.catch as exc:
+            self._restart("step", exc)
+            last = self._last_obs if self._last_obs is not None else self.observation_space.sample()
+            self._last_obs = None
+            info = {"env_restarted": True, "env_error": repr(exc), "restart_count": self.restart_count}
+            return last, 0.0, False, True, info
+        self.consecutive_failures = 0
+        self._last_obs = obs
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        worker, self._worker = self._worker, None
+        if worker is None:
+            self.env.close()
+            return
+        try:
+            worker.call(self.close_timeout, "close", self.env.close)
+        except EnvTimeoutError:
+            _restart_logger.warning("RestartOnCrash: close() did not return within %s s; abandoning it", self.close_timeout)
+        finally:
+            worker.stop()
+
+
+# --- DiscretizeActions --------------------------------------------------------------------------------------------
+__all__ += ["DiscretizeActions"]
+
+BinsSpec = Union[int, Sequence[float], Sequence[Union[int, Sequence[float]]], Mapping[int, Union[int, Sequence[float]]]]
+
+
+def _is_scalar(x: Any) -> bool:
+    return np.ndim(x) == 0 and not isinstance(x, (str, bytes))
+
+
+def _coordinate_points(spec: Any, low: float, high: float, where: str) -> np.ndarray:
+    """The points of one continuous coordinate: ``spec`` is a point count or an explicit list of values."""
+    if isinstance(spec, (bool, np.bool_)):
+        raise ValueError(f"bins for {where}: expected a number of points (int >= 2) or a list of values, got {spec!r}")
+    if _is_scalar(spec):
+        if not isinstance(spec, (int, np.integer)):
+            raise ValueError(f"bins for {where}: a number of points must be an int >= 2, got {spec!r}")
+        if int(spec) < 2:
+            raise ValueError(f"bins for {where}: need at least 2 evenly spaced points, got {int(spec)}")
+        if not (np.isfinite(low) and np.isfinite(high)):
+            raise ValueError(
+                f"bins for {where}: the coordinate is unbounded ([{low}, {high}]), so evenly spaced points are undefined; "
+                "give an explicit list of values"
+            )
+        return np.linspace(low, high, int(spec), dtype=np.float64).astype(np.float32)
+    try:
+        values = np.asarray(spec, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"bins for {where}: expected an int or a flat list of numbers, got {spec!r}") from exc
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(f"bins for {where}: a list of values must be flat and non-empty, got {spec!r}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"bins for {where}: values must be finite, got {values.tolist()}")
+    if len(np.unique(values)) != len(values):
+        raise ValueError(f"bins for {where}: values must be distinct, got {values.tolist()}")
+    tol = 1e-6 * max(1.0, abs(low) if np.isfinite(low) else 1.0, abs(high) if np.isfinite(high) else 1.0)
+    if np.any(values < low - tol) or np.any(values > high + tol):
+        raise ValueError(f"bins for {where}: values {values.tolist()} fall outside the coordinate's bounds [{low}, {high}]")
+    return np.clip(values, low, high).astype(np.float32)
+
+
+class DiscretizeActions(gym.ActionWrapper):
+    """
+    Exposes a :class:`~sb3_branching.HybridBox` (or continuous ``Box``) action space as ``MultiDiscrete`` for BDQ:
+    discrete coordinates are kept as they are, each continuous coordinate becomes a branch over a set of points.
+
+    ``bins`` is one of
+
+    * an ``int`` ``n >= 2``: ``n`` evenly spaced points from ``low`` to ``high`` (both included) on every continuous
+      coordinate. Thesis (4.3): 36 points over ``[-180, 180]`` (``bins=36``); the thesis' listed set
+      ``{-180, -170, ..., 180}`` is ``bins=list(range(-180, 181, 10))`` (37 points).
+    * a flat list of numbers: those values on every continuous coordinate, in that order (e.g. the 3-point
+      ``[-10, 0, 10]`` variant).
+    * one entry per continuous coordinate, as a list (at least one entry must itself be a list, e.g.
+      ``[[-10, 0, 10], 36]``) or a dict ``{coordinate: spec}`` keyed by the continuous coordinate's index
+      (``{0: 36, 1: 3}``); each entry is an int or a list of values.
+
+    Values must be finite, distinct and inside the coordinate's bounds. For a ``HybridBox`` the wrapper sits
+    outside :class:`HybridActionWrapper` (the agent sees ``MultiDiscrete``); :meth:`decode` maps the agent's
+    indices back to the flat hybrid vector (or to the ``Box`` action), :meth:`encode` maps an action to the
+    nearest points (e.g. to discretise demonstrations).
+
+    :param env: environment with a ``HybridBox`` or continuous ``Box`` action space
+    :param bins: points of the continuous coordinates (see above)
+    """
+
+    def __init__(self, env: gym.Env, bins: BinsSpec):
+        super().__init__(env)
+        space = env.action_space
+        if isinstance(space, HybridBox):
+            self._inner_box: spaces.Box = space
+            nvec = np.asarray(space.nvec, dtype=np.int64)
+            low, high = space.continuous_low.astype(np.float64), space.continuous_high.astype(np.float64)
+        elif isinstance(space, spaces.Box):
+            if np.issubdtype(space.dtype, np.integer):
+                raise TypeError(
+                    f"DiscretizeActions: {space} is an integer Box (already discrete); wrap the env with "
+                    "HybridActionWrapper first, which reads integer Boxes as discrete coordinates"
+                )
+            self._inner_box = space
+            nvec = np.zeros(0, dtype=np.int64)
+            low, high = space.low.reshape(-1).astype(np.float64), space.high.reshape(-1).astype(np.float64)
+        else:
+            raise TypeError(
+                f"DiscretizeActions needs a HybridBox or continuous Box action space, got {space!r}; wrap Dict/Tuple "
+                "action spaces with HybridActionWrapper first and put DiscretizeActions outside it"
+            )
+        self.n_discrete = len(nvec)
+        self.n_continuous = len(low)
+        self.bin_values: list[np.ndarray] = self._parse_bins(bins, low, high)
+        sizes = np.array([len(v) for v in self.bin_values], dtype=np.int64)
+        self.action_space = spaces.MultiDiscrete(np.concatenate([nvec, sizes]).astype(np.int64))
+        self._offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if self.n_continuous else np.zeros(0, np.int64)
+        self._table = np.concatenate(self.bin_values) if self.n_continuous else np.zeros(0, np.float32)
+        self._nvec = self.action_space.nvec
+
+    def _parse_bins(self, bins: Any, low: np.ndarray, high: np.ndarray) -> list[np.ndarray]:
+        n = self.n_continuous
+
+        def where(i: int) -> str:
+            return f"continuous coordinate {i} (action index {self.n_discrete + i})"
+
+        if isinstance(bins, Mapping):
+            keys = set(bins)
+            bad = sorted((k for k in keys if not isinstance(k, (int, np.integer)) or not 0 <= int(k) < n), key=str)
+            missing = [i for i in range(n) if i not in keys]
+            if bad or missing:
+                raise ValueError(
+                    f"bins as a dict must map every continuous coordinate index 0..{n - 1} to a spec; "
+                    f"unknown keys {bad}, missing {missing}"
+                )
+            return [_coordinate_points(bins[i], low[i], high[i], where(i)) for i in range(n)]
+        if isinstance(bins, (bool, np.bool_)) or (_is_scalar(bins) and not isinstance(bins, (int, np.integer))):
+            raise ValueError(f"bins must be an int >= 2, a list of values or one spec per coordinate, got {bins!r}")
+        if _is_scalar(bins) or all(_is_scalar(b) for b in bins):
+            if not _is_scalar(bins) and len(bins) == 0:
+                raise ValueError("bins: an empty list of values")
+            return [_coordinate_points(bins, low[i], high[i], where(i)) for i in range(n)]
+        if len(bins) != n:
+            raise ValueError(
+                f"bins: got {len(bins)} per-coordinate specs for {n} continuous coordinates (a flat list of numbers is "
+                "read as the values of every coordinate)"
+            )
+        return [_coordinate_points(b, low[i], high[i], where(i)) for i, b in enumerate(bins)]
+
+    def decode(self, action: np.ndarray) -> np.ndarray:
+        """
+        ``MultiDiscrete`` index vector(s) ``(..., n_discrete + n_continuous)`` to the wrapped env's action: the flat
+        hybrid vector (float32) or, for a ``Box``, an array of the Box's shape and dtype.
+        """
+        a = np.asarray(action)
+        n = self.n_discrete + self.n_continuous
+        if a.ndim == 0 or a.shape[-1] != n:
+            raise ValueError(f"DiscretizeActions: expected actions with last dimension {n}, got shape {a.shape}")
+        if not np.issubdtype(a.dtype, np.integer):
+            if not np.all(np.isfinite(a)) or np.any(np.rint(a) != a):
+                raise ValueError(f"DiscretizeActions: actions must be integer indices, got {a!r}")
+            a = a.astype(np.int64)
+        if np.any(a < 0) or np.any(a >= self._nvec):
+            raise ValueError(f"DiscretizeActions: action {a.tolist()} out of range for {self.action_space}")
+        out = np.empty(a.shape, dtype=np.float32)
+        out[..., : self.n_discrete] = a[..., : self.n_discrete]
+        out[..., self.n_discrete :] = self._table[self._offsets + a[..., self.n_discrete :]]
+        if isinstance(self._inner_box, HybridBox):
+            return out
+        batch = a.shape[:-1]
+        return out.reshape(batch + self._inner_box.shape).astype(self._inner_box.dtype)
+
+    def encode(self, action: np.ndarray) -> np.ndarray:
+        """
+        Wrapped-env action(s) to the nearest ``MultiDiscrete`` indices (discrete coordinates rounded and clipped,
+        continuous ones to the closest point).
+        """
+        a = np.asarray(action, dtype=np.float64)
+        if isinstance(self._inner_box, HybridBox):
+            n = self.n_discrete + self.n_continuous
+            if a.ndim == 0 or a.shape[-1] != n:
+                raise ValueError(f"DiscretizeActions.encode: expected hybrid actions with last dimension {n}, got shape {a.shape}")
+            flat = a
+        else:
+            shape = self._inner_box.shape
+            if a.shape[a.ndim - len(shape) :] != shape:
+                raise ValueError(f"DiscretizeActions.encode: expected actions of shape {shape} (plus batch dims), got {a.shape}")
+            flat = a.reshape(a.shape[: a.ndim - len(shape)] + (-1,))
+        out = np.empty(flat.shape, dtype=np.int64)
+        out[..., : self.n_discrete] = np.clip(np.rint(flat[..., : self.n_discrete]), 0, self._nvec[: self.n_discrete] - 1)
+        for i, values in enumerate(self.bin_values):
+            c = flat[..., self.n_discrete + i]
+            out[..., self.n_discrete + i] = np.abs(c[..., None] - values.astype(np.float64)).argmin(axis=-1)
+        return out
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        return self.decode(action)

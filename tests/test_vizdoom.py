@@ -1,0 +1,441 @@
+"""ViZDoom hybrid-action tasks: spaces, seeding, rewards, the scripted expert, SB3 training and vectorisation."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from collections import OrderedDict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import sb3_branching  # noqa: F401  (registers the ids)
+from sb3_branching import BranchingPolicy, HybridActionWrapper
+from sb3_branching.envs.vizdoom import ACTION_KEYS, DoomAttackEnv, DoomNavigateEnv, DoomNavigateExpert, noop_action
+
+requires_vizdoom = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None, reason="vizdoom is not installed")
+
+NAVIGATE_IDS = ["sb3_branching/DoomNavigateDense-v0", "sb3_branching/DoomNavigate-v0"]
+ALL_IDS = [*NAVIGATE_IDS, "sb3_branching/DoomAttack-v0"]
+
+
+def _action(**values: Any) -> OrderedDict[str, Any]:
+    action = noop_action()
+    for key, value in values.items():
+        action[key] = np.array([value], np.float32) if key in ("direction", "sightline") else int(value)
+    return action
+
+
+def _vizdoom_children() -> set[int]:
+    """Pids of this process' child ``vizdoom`` engine processes."""
+    pids = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{pid}/comm") as f:
+                comm = f.read().strip()
+        except OSError:
+            continue
+        if int(fields[1]) == os.getpid() and comm.startswith("vizdoom"):
+            pids.add(int(pid))
+    return pids
+
+
+@pytest.fixture
+def navigate() -> Any:
+    env = DoomNavigateEnv()
+    yield env
+    env.close()
+
+
+def test_missing_vizdoom_gives_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "vizdoom", None)  # makes `import vizdoom` raise ImportError
+    with pytest.raises(ImportError, match="pip install vizdoom"):
+        DoomNavigateEnv()
+    with pytest.raises(ImportError, match="pip install vizdoom"):
+        gym.make("sb3_branching/DoomAttack-v0")
+
+
+def test_import_does_not_need_vizdoom() -> None:
+    code = "import sys; sys.modules['vizdoom'] = None; import sb3_branching.envs.vizdoom, sb3_branching.envs; print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "ok" in out.stdout
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_spaces(env_id: str) -> None:
+    env = gym.make(env_id)
+    try:
+        assert isinstance(env.action_space, spaces.Dict)
+        assert tuple(env.action_space.spaces) == ACTION_KEYS
+        for key in ACTION_KEYS[:8]:
+            assert env.action_space[key] == spaces.Discrete(2)
+        for key in ("direction", "sightline"):
+            assert env.action_space[key] == spaces.Box(-10.0, 10.0, (1,), np.float32)
+        obs_space = env.observation_space
+        assert isinstance(obs_space, spaces.Dict)
+        assert obs_space["pov"] == spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        if "Navigate" in env_id:
+            assert list(obs_space) == ["pov", "vector"]
+            assert obs_space["vector"].shape == (2,) and obs_space["vector"].dtype == np.float32
+        else:
+            assert list(obs_space) == ["pov"]
+        obs, _ = env.reset(seed=0)
+        assert obs_space.contains(obs)
+        assert obs["pov"].std() > 1.0  # a real picture, not a blank frame
+        for _ in range(5):
+            obs, reward, _, _, _ = env.step(env.action_space.sample())
+            assert obs_space.contains(obs)
+            assert isinstance(reward, float) and np.isfinite(reward)
+        wrapped = HybridActionWrapper(env)
+        assert wrapped.branch_names == [*ACTION_KEYS[:8], "direction[0]", "sightline[0]"]
+        assert list(wrapped.action_space.nvec) == [2] * 8
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
+@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv])
+def test_gymnasium_env_checker(env_cls: type) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = env_cls()
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv])
+def test_deterministic_under_seed(env_cls: type) -> None:
+    def rollout(env: gym.Env, seed: int) -> tuple[list[np.ndarray], list[float]]:
+        env.action_space.seed(seed)
+        obs, _ = env.reset(seed=seed)
+        frames, rewards = [obs["pov"]], []
+        for step in range(40):
+            obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            frames.append(obs["pov"])
+            rewards.append(reward)
+            if terminated or truncated or step == 20:
+                obs, _ = env.reset()  # unseeded resets continue the seeded stream
+                frames.append(obs["pov"])
+        return frames, rewards
+
+    env_a, env_b = env_cls(), env_cls()
+    try:
+        frames_a, rewards_a = rollout(env_a, 3)
+        frames_b, rewards_b = rollout(env_b, 3)
+        assert rewards_a == rewards_b
+        assert all(np.array_equal(a, b) for a, b in zip(frames_a, frames_b, strict=True))
+        frames_c, _ = rollout(env_a, 4)
+        assert not all(np.array_equal(a, b) for a, b in zip(frames_a, frames_c, strict=True))
+    finally:
+        env_a.close()
+        env_b.close()
+
+
+@requires_vizdoom
+def test_random_starts(navigate: DoomNavigateEnv) -> None:
+    starts = set()
+    for seed in range(6):
+        navigate.reset(seed=seed)
+        starts.add(tuple(np.round(navigate.player_position[:2])))
+    assert len(starts) >= 3
+    assert navigate.goal_position is not None and navigate.goal_position[0] == pytest.approx(1040.0)
+
+
+def _face_goal(env: DoomNavigateEnv) -> None:
+    for _ in range(40):
+        if abs(env.compass()) < 0.5:
+            return
+        env.step(_action(direction=np.clip(env.compass(), -10, 10)))
+    raise AssertionError("could not turn toward the goal")
+
+
+@requires_vizdoom
+def test_compass_points_at_goal(navigate: DoomNavigateEnv) -> None:
+    obs, _ = navigate.reset(seed=0)
+    assert obs["vector"][0] == pytest.approx(navigate.compass() / 180.0, abs=1e-6)
+    before = navigate.compass()
+    navigate.step(_action(direction=5.0))  # turning right moves the goal left in the view
+    assert navigate.compass() == pytest.approx(before - 5.0, abs=0.5)
+    _face_goal(navigate)
+    assert abs(navigate.compass()) < 0.5
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("distance", ["euclidean", "path"])
+def test_dense_reward_sign(distance: str) -> None:
+    env = DoomNavigateEnv(distance=distance)
+    try:
+        checked = 0
+        for seed in range(12):
+            env.reset(seed=seed)
+            _face_goal(env)
+            if distance == "path":
+                # walk with the expert: its steps lower the walking distance
+                expert = DoomNavigateExpert(sprint=False)
+                for _ in range(3):
+                    pos = env.player_position.copy()
+                    d = env.goal_distance()
+                    _, reward, terminated, _, _ = env.step(expert(env))
+                    if terminated:
+                        break
+                    assert reward == pytest.approx((d - env.goal_distance()) / env.distance_scale)
+                    if np.hypot(*(env.player_position - pos)[:2]) > 4.0 and reward > 0:
+                        checked += 1
+                continue
+            pos = env.player_position.copy()
+            d = env.goal_distance()
+            _, forward_reward, terminated, _, _ = env.step(_action(forward=1))
+            if terminated or np.hypot(*(env.player_position - pos)[:2]) < 4.0:
+                continue  # a wall right ahead: try another start
+            assert forward_reward > 0
+            assert forward_reward == pytest.approx((d - env.goal_distance()) / env.distance_scale)
+            for _ in range(3):
+                env.step(noop_action())  # stop
+            _, back_reward, _, _, _ = env.step(_action(back=1))
+            assert back_reward < 0
+            checked += 1
+        assert checked >= 2
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_sparse_reward_is_zero_until_goal() -> None:
+    env = gym.make("sb3_branching/DoomNavigate-v0")
+    try:
+        env.reset(seed=0)
+        for _ in range(10):
+            _, reward, terminated, _, _ = env.step(_action(forward=1, direction=3.0))
+            assert reward == 0.0 or terminated
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("dense", [True, False])
+def test_terminates_on_reaching_goal(dense: bool) -> None:
+    env = DoomNavigateEnv(dense=dense)
+    expert = DoomNavigateExpert()
+    try:
+        obs, _ = env.reset(seed=1)
+        d0 = env.goal_distance()
+        total = 0.0
+        for _ in range(525):
+            obs, reward, terminated, truncated, info = env.step(expert(env))
+            total += reward
+            if terminated or truncated:
+                break
+        assert terminated and not truncated
+        assert info["is_success"]
+        assert env.observation_space.contains(obs)
+        assert total == pytest.approx(100.0 + d0 / 32.0 if dense else 100.0)
+        env.reset()  # a new episode after success
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_time_limit_truncates() -> None:
+    env = DoomNavigateEnv(episode_timeout=40)  # 10 steps at frame skip 4
+    try:
+        env.reset(seed=0)
+        for step in range(10):
+            _, _, terminated, truncated, info = env.step(noop_action())
+            assert not terminated
+            assert truncated == (step == 9)
+        assert not info["is_success"]
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_expert_success_rate() -> None:
+    env = gym.make("sb3_branching/DoomNavigateDense-v0")
+    expert = DoomNavigateExpert(seed=0)
+    successes, returns = [], []
+    try:
+        env.reset(seed=123)
+        for _ in range(15):
+            total = 0.0
+            while True:
+                action = expert(env)
+                assert env.action_space.contains(action)
+                _, reward, terminated, truncated, info = env.step(action)
+                total += reward
+                if terminated or truncated:
+                    break
+            successes.append(info["is_success"])
+            returns.append(total)
+            env.reset()
+    finally:
+        env.close()
+    assert np.mean(successes) >= 0.8
+    assert np.mean(returns) > 90.0
+
+
+@requires_vizdoom
+@pytest.mark.slow
+def test_expert_success_rate_50_episodes() -> None:
+    env = DoomNavigateEnv(dense=True)
+    expert = DoomNavigateExpert(seed=1)
+    successes = []
+    try:
+        env.reset(seed=2024)
+        for _ in range(50):
+            while True:
+                _, _, terminated, truncated, info = env.step(expert(env))
+                if terminated or truncated:
+                    break
+            successes.append(info["is_success"])
+            env.reset()
+    finally:
+        env.close()
+    assert np.mean(successes) >= 0.9
+
+
+@requires_vizdoom
+def test_attack_reward_counts_kills() -> None:
+    env = gym.make("sb3_branching/DoomAttack-v0")
+    try:
+        env.reset(seed=0)
+        total, kills = 0.0, 0
+        for _ in range(400):
+            _, reward, terminated, truncated, info = env.step(_action(attack=1, direction=6.0))
+            total += reward
+            kills = info["kills"]
+            if terminated or truncated:
+                break
+        assert total >= 1.0
+        assert total == kills
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_attack_terminates_on_death() -> None:
+    env = DoomAttackEnv(death_penalty=1.0)
+    try:
+        env.reset(seed=0)
+        for _ in range(525):
+            _, reward, terminated, truncated, _ = env.step(noop_action())  # stand still: the monsters win
+            if terminated or truncated:
+                break
+        assert terminated and not truncated
+        assert reward == -1.0
+        assert env.unwrapped.game.is_player_dead()
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_configurable_frame_skip_and_resolution() -> None:
+    env = DoomNavigateEnv(frame_skip=2, resolution=(320, 240), image_size=48, turn_limit=5.0, render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs["pov"].shape == (48, 48, 3)
+        assert env.render().shape == (240, 320, 3)
+        assert env.action_space["direction"].high[0] == 5.0
+        angle = env.player_angle
+        env.step(_action(direction=5.0))
+        assert (angle - env.player_angle) % 360.0 == pytest.approx(5.0, abs=0.5)  # degrees per step, not per tic
+        env.step(_action(direction=50.0))  # clipped to the limit
+        assert (angle - env.player_angle) % 360.0 == pytest.approx(10.0, abs=0.5)
+        env.step(_action(sightline=5.0))  # positive looks down
+        assert env.player_pitch == pytest.approx(5.0, abs=0.5)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="resolution"):
+        DoomNavigateEnv(resolution="RES_1X1").reset()
+
+
+@requires_vizdoom
+def test_close_releases_game() -> None:
+    before = _vizdoom_children()
+    env = DoomAttackEnv()
+    env.reset(seed=0)
+    game = env.game
+    assert game.is_running()
+    assert len(_vizdoom_children() - before) == 1
+    tmpdir = env._tmpdir
+    env.close()
+    assert env.game is None and not game.is_running()
+    assert _vizdoom_children() - before == set()
+    assert tmpdir is not None and not os.path.exists(tmpdir)
+    env.close()  # closing twice is fine
+    env.reset(seed=0)  # and a closed env can start again
+    env.step(noop_action())
+    env.close()
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("env_id", ["sb3_branching/DoomNavigateDense-v0", "sb3_branching/DoomAttack-v0"])
+def test_stock_ppo_branching_policy(env_id: str) -> None:
+    from stable_baselines3 import PPO
+
+    env = HybridActionWrapper(gym.make(env_id))
+    try:
+        model = PPO(BranchingPolicy, env, n_steps=16, batch_size=8, n_epochs=1, seed=0, device="cpu")
+        model.learn(16)
+        losses = {k: v for k, v in model.logger.name_to_value.items() if k.startswith("train/")}
+        assert "train/loss" in losses
+        assert all(np.isfinite(v) for v in losses.values())
+        obs, _ = env.reset(seed=0)
+        action, _ = model.predict(obs, deterministic=True)
+        assert env.action_space.contains(action)
+    finally:
+        env.close()
+
+
+@requires_vizdoom
+def test_subproc_vec_env() -> None:
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    def make(env_id: str) -> Any:
+        return lambda: HybridActionWrapper(gym.make(env_id))
+
+    vec_env = SubprocVecEnv([make("sb3_branching/DoomNavigateDense-v0"), make("sb3_branching/DoomNavigateDense-v0")])
+    try:
+        vec_env.seed(0)
+        obs = vec_env.reset()
+        assert obs["pov"].shape == (2, 64, 64, 3) and obs["vector"].shape == (2, 2)
+        assert not np.array_equal(obs["vector"][0], obs["vector"][1])  # different seeds, different starts
+        for _ in range(10):
+            actions = np.stack([vec_env.action_space.sample() for _ in range(2)])
+            obs, rewards, _, _ = vec_env.step(actions)
+            assert rewards.shape == (2,) and np.all(np.isfinite(rewards))
+    finally:
+        vec_env.close()
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("env_id", ["sb3_branching/DoomNavigateDense-v0", "sb3_branching/DoomAttack-v0"])
+def test_reduce_action_dims(env_id: str) -> None:
+    from sb3_branching.envs import ReduceActionDims
+
+    env = HybridActionWrapper(ReduceActionDims(gym.make(env_id)))
+    try:
+        names = ["forward_back", "left_right", "attack", "jump", "sneak", "sprint", "direction[0]", "sightline[0]"]
+        assert env.branch_names == names
+        assert list(env.action_space.nvec) == [3, 3, 2, 2, 2, 2]
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for _ in range(5):
+            _, reward, _, _, _ = env.step(env.action_space.sample())
+            assert np.isfinite(reward)
+    finally:
+        env.close()
