@@ -32,7 +32,7 @@ $(MINERL_STAMP): setup.cfg pyproject.toml
 	$(MINERL_PY) -m pip install -q "setuptools==57.5.0" "wheel<0.40" "packaging<22"
 	$(MINERL_PY) -m pip install -q --no-build-isolation gym==0.19.0
 	READTHEDOCS=1 $(MINERL_PY) -m pip install -q --no-build-isolation minerl==0.4.4
-	$(MINERL_PY) -m pip install -q torch==2.13.0 -e . "pytest>=8"
+	$(MINERL_PY) -m pip install -q torch==2.13.0 -e ".[minerl-data]" "pytest>=8"
 	touch $(MINERL_STAMP)
 
 test-minerl: $(MINERL_STAMP)

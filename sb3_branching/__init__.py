@@ -3,12 +3,35 @@
 import os
 
 from sb3_branching import envs  # noqa: F401  (registers the gymnasium ids)
+from sb3_branching.common.demonstrations import (
+    DatasetError,
+    Demonstrations,
+    load_demonstrations,
+    record_demonstrations,
+    write_minerl_dataset,
+)
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import HybridBox
-from sb3_branching.common.wrappers import HybridActionWrapper
-from sb3_branching.ppo import BPPO, BranchingPolicy
+from sb3_branching.common.wrappers import EnvRestartError, EnvTimeoutError, HybridActionWrapper, RestartOnCrash
+from sb3_branching.ppo import BPPO, BranchingPolicy, InterleavedBC
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()
 
-__all__ = ["BPPO", "BranchingPolicy", "HybridActionWrapper", "HybridBox", "HybridDistribution", "__version__"]
+__all__ = [
+    "BPPO",
+    "BranchingPolicy",
+    "DatasetError",
+    "Demonstrations",
+    "EnvRestartError",
+    "EnvTimeoutError",
+    "HybridActionWrapper",
+    "HybridBox",
+    "HybridDistribution",
+    "InterleavedBC",
+    "RestartOnCrash",
+    "__version__",
+    "load_demonstrations",
+    "record_demonstrations",
+    "write_minerl_dataset",
+]

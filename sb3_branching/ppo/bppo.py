@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -11,7 +11,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.utils import explained_variance
+from stable_baselines3.common.utils import configure_logger, explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
@@ -19,6 +19,9 @@ from sb3_branching.common.spaces import hybrid_layout
 from sb3_branching.common.wrappers import HybridActionWrapper
 from sb3_branching.ppo.buffers import BranchDictRolloutBuffer, BranchRolloutBuffer, _BranchBufferMixin
 from sb3_branching.ppo.policies import BranchingPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+
+if TYPE_CHECKING:
+    from sb3_branching.common.demonstrations import Demonstrations
 
 __all__ = ["BPPO", "clipped_surrogate_loss"]
 
@@ -154,6 +157,62 @@ class BPPO(PPO):
                 names = [f"branch_{i}" for i in range(self.policy.n_branches)]
             self._branch_names = list(names)
         return self._branch_names
+
+    def pretrain(
+        self: SelfBPPO,
+        demonstrations: Demonstrations,
+        gradient_steps: int = 50_000,
+        batch_size: int = 32,
+        learning_rate: float | None = None,
+        bc_loss: str = "thesis",
+        log_interval: int = 1000,
+        progress_bar: bool = False,
+        seed: int | None = None,
+    ) -> SelfBPPO:
+        """
+        Behaviour-cloning pretraining of the actor on demonstrations (thesis 4.2.3, eq. 4.2.6 - 4.2.8): per branch
+        the cross-entropy (discrete) or the squared error of the Gaussian mean (continuous), averaged over branches.
+        Only the actor (and a shared trunk) is trained, with a separate optimizer: the value head and the policy
+        optimizer's state are untouched. The demonstrations are not kept on the model (nor saved with it).
+
+        Logs ``pretrain/loss``, ``pretrain/accuracy/<branch>`` and ``pretrain/mse/<branch>`` every ``log_interval``
+        steps (the step axis is the gradient step).
+
+        :param demonstrations: transitions with actions in this model's flat encoding
+            (``load_demonstrations(..., env=env)``)
+        :param gradient_steps: number of updates (thesis: 50,000)
+        :param batch_size: mini-batch size (thesis: 32)
+        :param learning_rate: learning rate; ``None``: the model's initial learning rate
+        :param bc_loss: ``"thesis"`` (NLL / MSE as above) or ``"nll"`` (negative log-likelihood of every branch)
+        :param log_interval: gradient steps between log dumps
+        :param progress_bar: show a progress bar
+        :param seed: seed of the mini-batch sampling
+        :return: self
+        """
+        from sb3_branching.common.bc import BCTrainer, average_stats, record_stats
+
+        lr = float(self.lr_schedule(1.0)) if learning_rate is None else float(learning_rate)
+        trainer = BCTrainer(self.policy, demonstrations, batch_size, lr, bc_loss, self.max_grad_norm, seed)
+        if getattr(self, "_logger", None) is None:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, "BPPO_pretrain")
+        bar = None
+        if progress_bar:
+            from tqdm.rich import tqdm
+
+            bar = tqdm(total=int(gradient_steps), desc="pretrain")
+        window: list[dict[str, Any]] = []
+        for step, stats in enumerate(trainer.steps(gradient_steps), start=1):
+            window.append(stats)
+            if bar is not None:
+                bar.update(1)
+            if step % max(int(log_interval), 1) == 0 or step == gradient_steps:
+                record_stats(self.logger, "pretrain", average_stats(window), self.branch_names, len(self.policy.nvec))
+                self.logger.record("pretrain/gradient_steps", step)
+                self.logger.dump(step)
+                window = []
+        if bar is not None:
+            bar.close()
+        return self
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_branch_names"]

@@ -1,0 +1,210 @@
+"""
+Learning from demonstrations on ViZDoom navigation (thesis 4.2.3 / 4.3.4, scaled down to a CPU).
+
+1. Record episodes of the scripted expert (:class:`~sb3_branching.envs.vizdoom.DoomNavigateExpert`) in the MineRL
+   dataset format and load them back with :func:`~sb3_branching.load_demonstrations` (the human-data path).
+2. Per seed: a uniformly random policy; BPPO after ``pretrain`` alone; BPPO_DEMO (``pretrain`` then ``learn`` with
+   :class:`~sb3_branching.InterleavedBC`); plain BPPO with the same number of env steps. Each is evaluated on
+   ``--eval-episodes`` episodes (deterministic actions, env seeds shared by all methods).
+3. Prints mean +- std over seeds of the per-seed mean evaluation return and success rate, env steps and wall time.
+
+Usage::
+
+    OMP_NUM_THREADS=1 python benchmarks/demonstrations.py --seeds 0 1 2
+    python benchmarks/demonstrations.py --seeds 0 --steps 4096 --pretrain-steps 200 --eval-episodes 5   # smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.monitor import Monitor
+
+import sb3_branching  # noqa: F401  (registers the ids)
+from sb3_branching import BPPO, HybridActionWrapper
+from sb3_branching.common.demonstrations import Demonstrations, load_demonstrations, record_demonstrations
+from sb3_branching.envs.vizdoom import DoomNavigateExpert
+from sb3_branching.ppo.callbacks import InterleavedBC
+
+ENV_ID = "sb3_branching/DoomNavigateDense-v0"
+
+
+def make_env(env_id: str = ENV_ID) -> gym.Env:
+    """The Doom task behind a Monitor and HybridActionWrapper (10 branches: 8 buttons + turn + look)."""
+    return HybridActionWrapper(Monitor(gym.make(env_id)))
+
+
+def evaluate(act: Callable[[Any], np.ndarray], env: gym.Env, n_episodes: int, seed: int) -> dict[str, float]:
+    """
+    Mean return and success rate of ``act(obs) -> flat action`` over ``n_episodes`` (the env seeded with ``seed``).
+
+    :param act: the policy
+    :param env: the env
+    :param n_episodes: episodes
+    :param seed: seed of the first reset
+    """
+    returns, successes, steps = [], [], 0
+    obs, _ = env.reset(seed=seed)
+    for episode in range(n_episodes):
+        if episode:
+            obs, _ = env.reset()
+        total = 0.0
+        while True:
+            obs, reward, terminated, truncated, info = env.step(act(obs))
+            total += float(reward)
+            steps += 1
+            if terminated or truncated:
+                break
+        returns.append(total)
+        successes.append(bool(info.get("is_success", False)))
+    return {"return": float(np.mean(returns)), "success": float(np.mean(successes)), "steps": steps}
+
+
+def new_model(env: gym.Env, seed: int, args: argparse.Namespace) -> BPPO:
+    return BPPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=0.99,
+        clip_range=0.2,
+        seed=seed,
+        verbose=0,
+    )
+
+
+def record(args: argparse.Namespace, out_dir: str) -> tuple[Demonstrations, float]:
+    env = make_env(args.env)
+    start = time.perf_counter()
+    expert = DoomNavigateExpert(noise=args.expert_noise, seed=1234)
+    record_demonstrations(env, expert, args.demo_episodes, out_dir, args.env.split("/")[-1], seed=1234, progress_bar=True)
+    demos = load_demonstrations(out_dir, args.env, env=env, progress_bar=True)
+    env.close()
+    return demos, time.perf_counter() - start
+
+
+def run_seed(seed: int, demos: Demonstrations, args: argparse.Namespace) -> dict[str, dict[str, float]]:
+    """Random, pretrain-only, BPPO_DEMO and BPPO on one seed."""
+    th.manual_seed(seed)
+    eval_env = make_env(args.env)
+    eval_seed = 10_000 + seed
+    out: dict[str, dict[str, float]] = {}
+    eval_env.action_space.seed(seed)
+    out["random"] = evaluate(lambda _: eval_env.action_space.sample(), eval_env, args.eval_episodes, eval_seed)
+
+    def greedy(model: BPPO) -> Callable[[Any], np.ndarray]:
+        return lambda obs: model.predict(obs, deterministic=True)[0]
+
+    env = make_env(args.env)
+    model = new_model(env, seed, args)
+    start = time.perf_counter()
+    model.pretrain(demos, gradient_steps=args.pretrain_steps, batch_size=32, learning_rate=args.pretrain_lr, seed=seed)
+    pretrain_time = time.perf_counter() - start
+    out["pretrain"] = {
+        **evaluate(greedy(model), eval_env, args.eval_episodes, eval_seed),
+        "wall_s": pretrain_time,
+        "env_steps": 0,
+    }
+    start = time.perf_counter()
+    callback = InterleavedBC(
+        demos,
+        every_episodes=args.bc_every,
+        gradient_steps=args.bc_steps,
+        batch_size=32,
+        learning_rate=args.pretrain_lr,
+        seed=seed,
+    )
+    model.learn(args.steps, callback=callback)
+    out["bppo_demo"] = {
+        **evaluate(greedy(model), eval_env, args.eval_episodes, eval_seed),
+        "wall_s": pretrain_time + time.perf_counter() - start,
+        "env_steps": model.num_timesteps,
+        "bc_phases": callback.phases,
+    }
+    env.close()
+
+    env = make_env(args.env)
+    model = new_model(env, seed, args)
+    start = time.perf_counter()
+    model.learn(args.steps)
+    out["bppo"] = {
+        **evaluate(greedy(model), eval_env, args.eval_episodes, eval_seed),
+        "wall_s": time.perf_counter() - start,
+        "env_steps": model.num_timesteps,
+    }
+    env.close()
+    eval_env.close()
+    return out
+
+
+def summarise(results: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Mean and std over seeds of every figure."""
+    summary = {}
+    for method in results[0]:
+        rows = [r[method] for r in results]
+        summary[method] = {
+            **{f"{k}_mean": float(np.mean([row[k] for row in rows])) for k in rows[0]},
+            **{f"{k}_std": float(np.std([row[k] for row in rows])) for k in rows[0]},
+        }
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default=ENV_ID)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes recorded")
+    parser.add_argument("--expert-noise", type=float, default=0.0)
+    parser.add_argument("--pretrain-steps", type=int, default=500, help="M (thesis: 50,000)")
+    parser.add_argument("--pretrain-lr", type=float, default=1e-3)
+    parser.add_argument("--steps", type=int, default=8192, help="env steps of BPPO and BPPO_DEMO")
+    parser.add_argument("--bc-every", type=int, default=2, help="c (thesis: 2)")
+    parser.add_argument("--bc-steps", type=int, default=50, help="m (thesis: 500)")
+    parser.add_argument("--n-steps", type=int, default=512)
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--n-epochs", type=int, default=4)
+    parser.add_argument("--learning-rate", type=float, default=2.5e-4)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--json", default=None, help="write the per-seed results and the summary here")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+
+    with tempfile.TemporaryDirectory() as data_dir:
+        demos, record_time = record(args, data_dir)
+    print(f"{args.env}: {demos} recorded and loaded in {record_time:.1f} s")
+    results = []
+    for seed in args.seeds:
+        start = time.perf_counter()
+        results.append(run_seed(seed, demos, args))
+        r = results[-1]
+        print(
+            f"seed {seed} ({time.perf_counter() - start:.0f} s): "
+            + "  ".join(f"{m} {v['return']:.1f} ({100 * v['success']:.0f}%)" for m, v in r.items())
+        )
+    summary = summarise(results)
+    print(f"\n{len(args.seeds)} seeds, {args.eval_episodes} eval episodes each, {args.steps} env steps for BPPO/BPPO_DEMO")
+    print(f"{'method':>10} | {'return':>15} | {'success':>13} | {'env steps':>9} | {'wall s':>12}")
+    for method, s in summary.items():
+        wall = f"{s['wall_s_mean']:.0f} +- {s['wall_s_std']:.0f}" if "wall_s_mean" in s else "-"
+        steps = f"{s['env_steps_mean']:.0f}" if "env_steps_mean" in s else "-"
+        print(
+            f"{method:>10} | {s['return_mean']:6.1f} +- {s['return_std']:5.1f} | "
+            f"{100 * s['success_mean']:4.0f}% +- {100 * s['success_std']:3.0f}% | {steps:>9} | {wall:>12}"
+        )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"args": vars(args), "per_seed": results, "summary": summary}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,219 @@
+"""
+Behaviour cloning on demonstrations for branching policies (thesis 4.2.3, eq. 4.2.6 - 4.2.8).
+
+Shared by :meth:`sb3_branching.BPPO.pretrain` and :class:`sb3_branching.InterleavedBC` (and usable with stock
+``PPO(BranchingPolicy)``): :func:`branch_bc_loss` is the loss, :class:`BCTrainer` runs gradient steps on the actor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from sb3_branching.common.demonstrations import Demonstrations
+from sb3_branching.common.distributions import HybridDistribution
+
+__all__ = ["BC_LOSSES", "BCTrainer", "actor_parameters", "branch_bc_loss"]
+
+BC_LOSSES = ("thesis", "nll")
+
+
+def branch_bc_loss(
+    distribution: HybridDistribution, actions: th.Tensor, bc_loss: str = "thesis"
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The behaviour-cloning loss of one mini-batch, per branch and averaged over branches (eq. 4.2.8).
+
+    * ``"thesis"``: cross-entropy ``-log P(a_E)`` for discrete branches (eq. 4.2.6) and the squared error
+      ``(a_E - mu)^2`` of the Gaussian mean for continuous branches (eq. 4.2.7), each averaged over the batch.
+    * ``"nll"``: the negative log-likelihood ``-log pi_d(a_E)`` of every branch (continuous ones included, so a
+      learned std is trained too).
+
+    :param distribution: the policy's distribution on the demonstration observations
+    :param actions: the demonstrated flat hybrid actions ``(batch, n_branches)``
+    :param bc_loss: ``"thesis"`` or ``"nll"``
+    :return: the loss (a scalar) and the per-branch losses ``(n_branches,)``
+    """
+    if bc_loss not in BC_LOSSES:
+        raise ValueError(f"bc_loss must be one of {BC_LOSSES}, got {bc_loss!r}")
+    if not isinstance(distribution, HybridDistribution):
+        raise TypeError(f"Behaviour cloning needs a HybridDistribution (BranchingPolicy), got {type(distribution).__name__}")
+    actions = actions.reshape(-1, distribution.n_branches)
+    if bc_loss == "nll":
+        per_branch = -distribution.branch_log_prob(actions).mean(dim=0)
+    else:
+        parts = []
+        nd = distribution.n_discrete
+        if nd:
+            parts.append(-distribution.branch_log_prob(actions)[:, :nd].mean(dim=0))
+        if distribution.n_continuous:
+            parts.append(((actions[:, nd:] - distribution.mean) ** 2).mean(dim=0))
+        per_branch = parts[0] if len(parts) == 1 else th.cat(parts)
+    return per_branch.mean(), per_branch
+
+
+def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """
+    The parameters behaviour cloning trains: everything but the critic (``value_net``, the critic's MLP layers and,
+    when the trunk is not shared, the critic's features extractor). A shared trunk belongs to the actor.
+
+    :param policy: an actor-critic policy
+    """
+    critic: list[nn.Module] = [policy.value_net]
+    value_mlp = getattr(policy.mlp_extractor, "value_net", None)
+    if isinstance(value_mlp, nn.Module):
+        critic.append(value_mlp)
+    if not policy.share_features_extractor:
+        critic.append(policy.vf_features_extractor)
+    excluded = {id(p) for module in critic for p in module.parameters()}
+    return [p for p in policy.parameters() if id(p) not in excluded and p.requires_grad]
+
+
+class BCTrainer:
+    """
+    Gradient steps of behaviour cloning on the actor of a branching policy, with its own optimizer (the policy's
+    optimizer and the critic are untouched).
+
+    :param policy: the policy (``BranchingPolicy`` or one with a ``HybridDistribution``)
+    :param demonstrations: the transitions to clone (actions in the policy's flat encoding)
+    :param batch_size: mini-batch size (thesis: 32)
+    :param learning_rate: learning rate of the BC optimizer
+    :param bc_loss: ``"thesis"`` or ``"nll"`` (see :func:`branch_bc_loss`)
+    :param max_grad_norm: gradient clipping (``None``: none)
+    :param seed: seed of the mini-batch sampling
+    """
+
+    def __init__(
+        self,
+        policy: ActorCriticPolicy,
+        demonstrations: Demonstrations,
+        batch_size: int = 32,
+        learning_rate: float = 2.5e-4,
+        bc_loss: str = "thesis",
+        max_grad_norm: float | None = None,
+        seed: int | None = None,
+    ):
+        if bc_loss not in BC_LOSSES:
+            raise ValueError(f"bc_loss must be one of {BC_LOSSES}, got {bc_loss!r}")
+        if len(demonstrations) == 0:
+            raise ValueError("Behaviour cloning needs at least one demonstration transition")
+        n_branches = getattr(policy, "n_branches", None)
+        if n_branches is not None and demonstrations.action_dim != n_branches:
+            raise ValueError(
+                f"The demonstrations have {demonstrations.action_dim}-dimensional actions, the policy has {n_branches} "
+                "branches: load them with the env the model acts in (load_demonstrations(..., env=env))"
+            )
+        self.policy = policy
+        self.demonstrations = demonstrations
+        self.batch_size = int(batch_size)
+        self.bc_loss = bc_loss
+        self.max_grad_norm = max_grad_norm
+        self.rng = np.random.default_rng(seed)
+        self.parameters = actor_parameters(policy)
+        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **policy.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def set_learning_rate(self, learning_rate: float) -> None:
+        """:param learning_rate: the new learning rate of the BC optimizer"""
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate
+
+    def loss(self, batch: Demonstrations) -> tuple[th.Tensor, th.Tensor, HybridDistribution, th.Tensor]:
+        """
+        :param batch: demonstration transitions
+        :return: the loss, the per-branch losses, the distribution and the action tensor
+        """
+        obs, _ = self.policy.obs_to_tensor(batch.observations)  # type: ignore[arg-type]
+        actions = th.as_tensor(batch.actions, device=self.policy.device)
+        distribution = self.policy.get_distribution(obs)
+        loss, per_branch = branch_bc_loss(distribution, actions, self.bc_loss)  # type: ignore[arg-type]
+        return loss, per_branch, distribution, actions  # type: ignore[return-value]
+
+    def steps(self, gradient_steps: int) -> Iterator[dict[str, Any]]:
+        """
+        Run ``gradient_steps`` updates, yielding after each one its statistics: ``loss``, ``branch_loss``
+        (per-branch losses), ``accuracy`` (per discrete branch: the mode equals the demonstrated choice) and ``mse``
+        (per continuous branch: squared error of the Gaussian mean).
+
+        :param gradient_steps: number of updates
+        """
+        was_training = self.policy.training
+        self.policy.set_training_mode(True)
+        try:
+            for _ in range(int(gradient_steps)):
+                batch = self.demonstrations.sample(self.batch_size, self.rng)
+                loss, per_branch, dist, actions = self.loss(batch)
+                self.optimizer.zero_grad()
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    th.nn.utils.clip_grad_norm_(self.parameters, self.max_grad_norm)
+                self.optimizer.step()
+                with th.no_grad():
+                    nd = dist.n_discrete
+                    accuracy = (
+                        (dist.log_probs_table.argmax(dim=-1) == th.round(actions[:, :nd]).long()).float().mean(dim=0)
+                        if nd
+                        else actions.new_zeros(0)
+                    )
+                    mse = ((actions[:, nd:] - dist.mean) ** 2).mean(dim=0) if dist.n_continuous else actions.new_zeros(0)
+                yield {
+                    "loss": loss.item(),
+                    "branch_loss": per_branch.detach().cpu().numpy(),
+                    "accuracy": accuracy.cpu().numpy(),
+                    "mse": mse.cpu().numpy(),
+                }
+        finally:
+            self.policy.set_training_mode(was_training)
+
+    def train(self, gradient_steps: int) -> dict[str, Any]:
+        """
+        Run ``gradient_steps`` updates.
+
+        :param gradient_steps: number of updates
+        :return: the statistics of :meth:`steps` averaged over the updates
+        """
+        return average_stats(list(self.steps(gradient_steps)))
+
+
+def average_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    """:param stats: per-step statistics of :meth:`BCTrainer.steps`; returns their means (empty: ``{}``)"""
+    if not stats:
+        return {}
+    return {k: np.mean([s[k] for s in stats], axis=0) for k in stats[0]}
+
+
+def record_stats(logger: Any, prefix: str, stats: dict[str, Any], branch_names: list[str], n_discrete: int) -> None:
+    """
+    Record BC statistics with an SB3 logger: ``<prefix>/loss``, ``<prefix>/accuracy/<branch>`` (discrete branches)
+    and ``<prefix>/mse/<branch>`` (continuous branches).
+
+    :param logger: the SB3 logger
+    :param prefix: ``"pretrain"`` or ``"bc"``
+    :param stats: averaged statistics (:func:`average_stats`)
+    :param branch_names: one name per branch
+    :param n_discrete: number of discrete branches
+    """
+    if not stats:
+        return
+    logger.record(f"{prefix}/loss", float(stats["loss"]))
+    for name, value in zip(branch_names[:n_discrete], np.atleast_1d(stats["accuracy"])):
+        logger.record(f"{prefix}/accuracy/{name}", float(value))
+    for name, value in zip(branch_names[n_discrete:], np.atleast_1d(stats["mse"])):
+        logger.record(f"{prefix}/mse/{name}", float(value))
+
+
+def branch_names_of(model: Any, n_branches: int) -> list[str]:
+    """Branch names from the model (``BPPO.branch_names``) or its env's ``HybridActionWrapper``; else ``branch_<i>``."""
+    names = getattr(model, "branch_names", None) if hasattr(type(model), "branch_names") else None
+    if names is None and getattr(model, "env", None) is not None:
+        try:
+            names = model.env.get_attr("branch_names", indices=[0])[0]
+        except (AttributeError, Exception):
+            names = None
+    if names is None or len(names) != n_branches:
+        names = [f"branch_{i}" for i in range(n_branches)]
+    return list(names)

@@ -1,0 +1,292 @@
+"""Behaviour cloning: the loss (eq. 4.2.6 - 4.2.8), BPPO.pretrain, InterleavedBC, and what the model zip keeps."""
+
+from __future__ import annotations
+
+import math
+import zipfile
+
+import numpy as np
+import pytest
+import torch as th
+from conftest import evaluated_return, make_toy, random_return
+from stable_baselines3 import PPO
+from stable_baselines3.common.logger import KVWriter, Logger
+
+from sb3_branching import BPPO, BranchingPolicy
+from sb3_branching.common.bc import BCTrainer, actor_parameters, branch_bc_loss
+from sb3_branching.common.demonstrations import Demonstrations, load_demonstrations, record_demonstrations
+from sb3_branching.ppo.callbacks import InterleavedBC
+
+
+class MemoryWriter(KVWriter):
+    """Keeps every dumped key/value (for checking what is logged)."""
+
+    def __init__(self):
+        self.dumps: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.dumps.append(dict(key_values))
+
+    def close(self):
+        pass
+
+    def keys(self) -> set[str]:
+        return {k for d in self.dumps for k in d}
+
+
+def memory_logger() -> tuple[Logger, MemoryWriter]:
+    writer = MemoryWriter()
+    return Logger(folder=None, output_formats=[writer]), writer
+
+
+def toy_expert(obs: np.ndarray) -> np.ndarray:
+    """The optimal flat action of the vector toy task: [button, sign, steer]."""
+    obs = np.atleast_2d(obs)
+    target = obs[:, -2]
+    return np.stack([obs[:, :3].argmax(1), (target > 0).astype(np.float32), target], axis=1).astype(np.float32)
+
+
+def toy_demos(n_episodes: int = 20, seed: int = 0) -> Demonstrations:
+    env = make_toy(seed=seed)
+    obs_l, act_l, rew_l, next_l, done_l = [], [], [], [], []
+    for _ in range(n_episodes):
+        obs, _ = env.reset()
+        while True:
+            a = toy_expert(obs)[0]
+            nxt, r, term, trunc, _ = env.step(a)
+            obs_l.append(obs), act_l.append(a), rew_l.append(r), next_l.append(nxt), done_l.append(term or trunc)
+            obs = nxt
+            if term or trunc:
+                break
+    return Demonstrations(np.stack(obs_l), np.stack(act_l), np.array(rew_l), np.stack(next_l), np.array(done_l))
+
+
+# --- the loss ---------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("bc_loss", ["thesis", "nll"])
+def test_bc_loss_by_hand(bc_loss):
+    model = BPPO("MlpPolicy", make_toy(seed=0), seed=0, policy_kwargs=dict(log_std_init=-0.5))
+    obs = th.tensor(np.random.default_rng(0).uniform(-1, 1, (3, 5)), dtype=th.float32)
+    actions = th.tensor([[0, 1, 0.5], [2, 0, -0.25], [1, 1, 0.0]], dtype=th.float32)
+    dist = model.policy.get_distribution(obs)
+    loss, per_branch = branch_bc_loss(dist, actions, bc_loss)
+    logp = dist.log_probs_table.detach().numpy()  # (3, 2, 3) log-softmax, branch 1 padded
+    mu = dist.mean.detach().numpy()[:, 0]
+    std = math.exp(-0.5)
+    button = -np.mean([logp[i, 0, int(actions[i, 0])] for i in range(3)])
+    sign = -np.mean([logp[i, 1, int(actions[i, 1])] for i in range(3)])
+    a = actions[:, 2].numpy()
+    if bc_loss == "thesis":
+        steer = np.mean((a - mu) ** 2)
+    else:
+        steer = np.mean(0.5 * ((a - mu) / std) ** 2 + math.log(std) + 0.5 * math.log(2 * math.pi))
+    np.testing.assert_allclose(per_branch.detach().numpy(), [button, sign, steer], rtol=1e-5)
+    assert loss.item() == pytest.approx((button + sign + steer) / 3, rel=1e-5)
+    # the softmax itself, from the raw head output
+    padded = model.policy.action_net.forward_padded(model.policy.mlp_extractor.forward_actor(obs)).detach()
+    np.testing.assert_allclose(th.log_softmax(padded[:, 0, :3], -1).numpy(), logp[:, 0, :], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(th.log_softmax(padded[:, 1, :2], -1).numpy(), logp[:, 1, :2], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(padded[:, 2, 0].numpy(), mu, rtol=1e-5)
+    with pytest.raises(ValueError, match="bc_loss"):
+        branch_bc_loss(dist, actions, "mse")
+
+
+def test_actor_parameters_exclude_critic():
+    policy = BPPO("MlpPolicy", make_toy(seed=0), seed=0).policy
+    ids = {id(p) for p in actor_parameters(policy)}
+    critic = [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]
+    assert ids and not ids & {id(p) for p in critic}
+    assert {id(p) for p in policy.action_net.parameters()} <= ids
+    assert {id(p) for p in policy.mlp_extractor.policy_net.parameters()} <= ids
+
+
+# --- pretrain -----------------------------------------------------------------------------------------------------------
+def test_pretrain_actor_only_and_logging():
+    env = make_toy(seed=0)
+    model = BPPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0)
+    logger, writer = memory_logger()
+    model.set_logger(logger)
+    model.learn(32)  # the policy optimizer now has state
+    critic = {k: v.clone() for k, v in model.policy.state_dict().items() if "value_net" in k}
+    opt_state = {k: {n: t.clone() for n, t in s.items() if th.is_tensor(t)} for k, s in model.policy.optimizer.state.items()}
+    actor_before = [p.detach().clone() for p in model.policy.action_net.parameters()]
+    demos = toy_demos(5)
+    assert model.pretrain(demos, gradient_steps=20, batch_size=16, log_interval=10, seed=0) is model
+    for k, v in model.policy.state_dict().items():
+        if "value_net" in k:
+            assert th.equal(v, critic[k]), k
+    for k, s in model.policy.optimizer.state.items():
+        for n, t in s.items():
+            if th.is_tensor(t):
+                assert th.equal(t, opt_state[k][n])
+    assert any(not th.equal(a, b) for a, b in zip(actor_before, model.policy.action_net.parameters()))
+    keys = writer.keys()
+    assert {"pretrain/loss", "pretrain/accuracy/button", "pretrain/accuracy/sign", "pretrain/mse/steer[0]"} <= keys
+    assert sum("pretrain/loss" in d for d in writer.dumps) == 2
+
+
+def test_pretrain_clones_the_expert():
+    env = make_toy(seed=1)
+    model = BPPO("MlpPolicy", env, learning_rate=3e-3, seed=0)
+    model.set_logger(memory_logger()[0])
+    before = evaluated_return(model, env, n_episodes=10)
+    model.pretrain(toy_demos(30), gradient_steps=400, batch_size=64, seed=0)
+    after = evaluated_return(model, env, n_episodes=10)
+    assert after > 2.5 * 8 > before  # the expert earns about 3 per step, random about 1.2
+    assert after > random_return(env) + 8
+
+
+def test_pretrain_pixels_and_checks(tmp_path):
+    env = make_toy(obs_mode="dict", seed=0)
+    model = BPPO("MultiInputPolicy", env, n_steps=16, batch_size=8, seed=0)  # images transposed by SB3
+    model.set_logger(memory_logger()[0])
+    env.action_space.seed(0)
+
+    class Random:
+        def predict(self, obs, deterministic=True):
+            return env.action_space.sample(), None
+
+    record_demonstrations(env, Random(), 1, tmp_path, "HybridTargetPixels-v0", seed=0)
+    demos = load_demonstrations(tmp_path, "HybridTargetPixels-v0", env=env)
+    model.pretrain(demos, gradient_steps=2, batch_size=4)
+    bad = Demonstrations(demos.observations, demos.actions[:, :2], demos.rewards, demos.next_observations, demos.dones)
+    with pytest.raises(ValueError, match="branches"):
+        model.pretrain(bad, gradient_steps=1)
+
+
+# --- InterleavedBC ------------------------------------------------------------------------------------------------------
+class Spy(InterleavedBC):
+    """Records when phases run (timesteps, and whether a rollout is being collected)."""
+
+    def _init_callback(self):
+        super()._init_callback()
+        self.in_rollout = False
+        self.phase_at: list[tuple[int, bool]] = []
+        self.steps_per_phase: list[int] = []
+        original = self.trainer.steps
+
+        def counting(n):
+            self.steps_per_phase.append(n)
+            return original(n)
+
+        self.trainer.steps = counting
+
+    def _on_rollout_start(self):
+        super()._on_rollout_start()
+        self.in_rollout = True
+
+    def _on_rollout_end(self):
+        self.in_rollout = False
+
+    def run_phase(self):
+        self.phase_at.append((self.num_timesteps, self.in_rollout))
+        return super().run_phase()
+
+
+@pytest.mark.parametrize("algo", ["ppo", "bppo"])
+def test_interleaved_bc_schedule(algo, tmp_path):
+    env = make_toy(seed=0)  # episodes of 8 steps: each 16-step rollout finishes 2 episodes
+    kwargs = dict(n_steps=16, batch_size=16, n_epochs=1, seed=0)
+    model = PPO(BranchingPolicy, env, **kwargs) if algo == "ppo" else BPPO("MlpPolicy", env, **kwargs)
+    logger, writer = memory_logger()
+    model.set_logger(logger)
+    demos = toy_demos(3)
+    callback = Spy(demos, every_episodes=3, gradient_steps=7, batch_size=8, seed=0)
+    critic = {k: v.clone() for k, v in model.policy.state_dict().items() if "value_net" in k}
+    model.learn(96, callback=callback)  # 6 rollouts; the count reaches 3 after rollouts 2 and 4
+    assert callback.phase_at == [(32, False), (64, False)]
+    assert callback.steps_per_phase == [7, 7] and callback.phases == 2
+    assert {"bc/loss", "bc/phases", "bc/accuracy/button", "bc/mse/steer[0]"} <= writer.keys()
+    assert max(d.get("bc/phases", 0) for d in writer.dumps) == 2
+    del critic  # the critic changes through RL updates: actor-only BC is checked below
+
+    # a phase alone leaves the critic and the policy optimizer untouched
+    critic = {k: v.clone() for k, v in model.policy.state_dict().items() if "value_net" in k}
+    opt = [t.clone() for s in model.policy.optimizer.state.values() for t in s.values() if th.is_tensor(t)]
+    callback.run_phase()
+    assert all(th.equal(v, critic[k]) for k, v in model.policy.state_dict().items() if "value_net" in k)
+    assert all(
+        th.equal(a, b)
+        for a, b in zip(opt, [t for s in model.policy.optimizer.state.values() for t in s.values() if th.is_tensor(t)])
+    )
+
+    # the demonstrations are not saved with the model
+    path = tmp_path / "model.zip"
+    model.save(path)
+    with zipfile.ZipFile(path) as z:
+        data = z.read("data").decode()
+        total = sum(i.file_size for i in z.infolist())
+    assert "Demonstrations" not in data and "demonstrations" not in data and "InterleavedBC" not in data
+    assert total < 200_000
+    loaded = type(model).load(path, env=env)
+    assert not any(isinstance(v, (Demonstrations, BCTrainer, InterleavedBC)) for v in vars(loaded).values())
+
+
+def test_pretrain_zip_has_no_demonstrations(tmp_path):
+    model = BPPO("MlpPolicy", make_toy(seed=0), seed=0)
+    model.set_logger(memory_logger()[0])
+    big = toy_demos(2)
+    big = Demonstrations.concatenate([big] * 200)  # 3200 transitions
+    model.pretrain(big, gradient_steps=2)
+    model.save(tmp_path / "m.zip")
+    plain = BPPO("MlpPolicy", make_toy(seed=0), seed=0)
+    plain.save(tmp_path / "p.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as a, zipfile.ZipFile(tmp_path / "p.zip") as b:
+        assert a.namelist() == b.namelist()
+        assert abs(a.getinfo("data").file_size - b.getinfo("data").file_size) < 2_000
+    assert not any(isinstance(v, (Demonstrations, BCTrainer)) for v in vars(model).values())
+
+
+def test_interleaved_bc_checks():
+    with pytest.raises(ValueError):
+        InterleavedBC(toy_demos(1), every_episodes=0)
+    with pytest.raises(ValueError, match="bc_loss"):
+        InterleavedBC(toy_demos(1), bc_loss="l1")
+
+
+# --- learning check on ViZDoom (slow) ------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_doom_pretrain_beats_random_and_demo_beats_plain(tmp_path):
+    """Thesis 4.2.3 on DoomNavigateDense: BC from the scripted expert's demonstrations (recorded in the MineRL format
+    and loaded back) beats a random policy; BPPO_DEMO beats plain BPPO at the same number of env steps."""
+    pytest.importorskip("vizdoom")
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_branching import HybridActionWrapper
+    from sb3_branching.envs.vizdoom import DoomNavigateExpert
+
+    def make():
+        return HybridActionWrapper(Monitor(gym.make("sb3_branching/DoomNavigateDense-v0")))
+
+    def evaluate(act, n=10, seed=777):
+        env = make()
+        env.action_space.seed(seed)
+        total, (obs, _) = 0.0, env.reset(seed=seed)
+        for i in range(n):
+            if i:
+                obs, _ = env.reset()
+            while True:
+                obs, r, term, trunc, _ = env.step(act(obs, env))
+                total += r
+                if term or trunc:
+                    break
+        env.close()
+        return total / n
+
+    env = make()
+    record_demonstrations(env, DoomNavigateExpert(seed=0), 30, tmp_path, "DoomNavigateDense-v0", seed=0)
+    demos = load_demonstrations(tmp_path, "DoomNavigateDense-v0", env=env)
+    assert demos.n_episodes == 30 and demos.action_dim == 10
+    kwargs = dict(n_steps=512, batch_size=64, n_epochs=4, seed=0)
+    model = BPPO("MultiInputPolicy", env, **kwargs)
+    model.set_logger(memory_logger()[0])
+    model.pretrain(demos, gradient_steps=1000, learning_rate=1e-3, seed=0)
+    greedy = lambda m: lambda obs, _: m.predict(obs, deterministic=True)[0]
+    random = evaluate(lambda obs, e: e.action_space.sample())
+    pretrained = evaluate(greedy(model))
+    assert pretrained > random + 10, (pretrained, random)
+    model.learn(2048, callback=InterleavedBC(demos, every_episodes=2, gradient_steps=50, learning_rate=1e-3, seed=0))
+    plain = BPPO("MultiInputPolicy", make(), **kwargs)
+    plain.learn(2048)
+    demo_return, plain_return = evaluate(greedy(model)), evaluate(greedy(plain))
+    assert demo_return > plain_return + 10, (demo_return, plain_return)
