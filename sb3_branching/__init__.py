@@ -3,6 +3,8 @@
 import os
 
 from sb3_branching import envs  # noqa: F401  (registers the gymnasium ids)
+from sb3_branching.bdq import BDQ, BranchingQPolicy
+from sb3_branching.common.buffers import PrioritizedReplayBuffer
 from sb3_branching.common.demonstrations import (
     DatasetError,
     Demonstrations,
@@ -12,23 +14,33 @@ from sb3_branching.common.demonstrations import (
 )
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import HybridBox
-from sb3_branching.common.wrappers import EnvRestartError, EnvTimeoutError, HybridActionWrapper, RestartOnCrash
+from sb3_branching.common.wrappers import (
+    DiscretizeActions,
+    EnvRestartError,
+    EnvTimeoutError,
+    HybridActionWrapper,
+    RestartOnCrash,
+)
 from sb3_branching.ppo import BPPO, BranchingPolicy, InterleavedBC
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()
 
 __all__ = [
+    "BDQ",
     "BPPO",
     "BranchingPolicy",
+    "BranchingQPolicy",
     "DatasetError",
     "Demonstrations",
+    "DiscretizeActions",
     "EnvRestartError",
     "EnvTimeoutError",
     "HybridActionWrapper",
     "HybridBox",
     "HybridDistribution",
     "InterleavedBC",
+    "PrioritizedReplayBuffer",
     "RestartOnCrash",
     "__version__",
     "load_demonstrations",

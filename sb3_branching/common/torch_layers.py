@@ -147,7 +147,7 @@ def default_features_extractor(
 
 
 class _BatchedLinear(nn.Module):
-    """``n`` independent linear layers applied to ``(batch, n, in_features)`` in one einsum."""
+    """``n`` independent linear layers applied to ``(batch, n, in_features)`` in one batched product."""
 
     def __init__(self, n: int, in_features: int, out_features: int):
         super().__init__()
@@ -155,7 +155,8 @@ class _BatchedLinear(nn.Module):
         self.bias = nn.Parameter(th.zeros(n, out_features))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return th.einsum("bni,nio->bno", x, self.weight) + self.bias
+        # (n, batch, in) @ (n, in, out) + bias, as one batched matrix product
+        return th.baddbmm(self.bias.unsqueeze(1), x.transpose(0, 1), self.weight).transpose(0, 1)
 
 
 class BranchHeads(nn.Module):

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import logging
+import queue
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, Union
+from typing import Any, Mapping, Sequence, SupportsFloat, Union
 
 import gymnasium as gym
 import numpy as np
@@ -11,7 +15,14 @@ from gymnasium import spaces
 
 from sb3_branching.common.spaces import HybridBox
 
-__all__ = ["HybridActionWrapper", "ActionCodec"]
+__all__ = [
+    "ActionCodec",
+    "DiscretizeActions",
+    "EnvRestartError",
+    "EnvTimeoutError",
+    "HybridActionWrapper",
+    "RestartOnCrash",
+]
 
 BoundsSpec = Union[tuple[Any, Any], Mapping[str, tuple[Any, Any]], None]
 
@@ -264,9 +275,8 @@ class ActionCodec:
                     raise ValueError(f"Action leaf '{leaf.name}' has non-finite values")
                 iv = np.rint(v.astype(np.float64)).astype(np.int64) - leaf.start
                 if np.any(iv < 0) or np.any(iv > leaf.nvec - 1):
-                    raise ValueError(
-                        f"Action leaf '{leaf.name}' value out of range for {leaf.space}: got {np.asarray(values[leaf.name]).tolist()}"
-                    )
+                    got = np.asarray(values[leaf.name]).tolist()
+                    raise ValueError(f"Action leaf '{leaf.name}' value out of range for {leaf.space}: got {got}")
                 parts.append(iv.astype(np.float32))
             else:
                 parts.append(v.astype(np.float32))
@@ -279,7 +289,9 @@ class HybridActionWrapper(gym.ActionWrapper):
     :class:`HybridBox` and decodes the agent's flat actions back to native actions.
 
     See :class:`ActionCodec` for the flattening order. It must be the **outermost action wrapper**: wrappers that
-    change actions must sit inside it, so that the action space the agent sees is the ``HybridBox``.
+    change actions must sit inside it, so that the action space the agent sees is the ``HybridBox``. The one
+    exception is :class:`DiscretizeActions`, which goes outside it to turn the ``HybridBox`` into ``MultiDiscrete``
+    for BDQ.
 
     Off-policy SB3 algorithms (SAC, TD3, DDPG) accept a ``HybridBox`` because it is a ``Box``, but they treat the
     discrete coordinates as continuous (the decoder rounds them); use ``BranchingPolicy`` with PPO/A2C/BPPO, or BDQ.
@@ -313,13 +325,6 @@ class HybridActionWrapper(gym.ActionWrapper):
 
 
 # --- RestartOnCrash -----------------------------------------------------------------------------------------------
-import logging  # noqa: E402
-import queue  # noqa: E402
-import threading  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from typing import SupportsFloat  # noqa: E402
-
-__all__ += ["EnvRestartError", "EnvTimeoutError", "RestartOnCrash"]
 
 _restart_logger = logging.getLogger(__name__)
 
@@ -554,13 +559,14 @@ class RestartOnCrash(gym.Wrapper):
 
 
 # --- DiscretizeActions --------------------------------------------------------------------------------------------
-__all__ += ["DiscretizeActions"]
 
 BinsSpec = Union[int, Sequence[float], Sequence[Union[int, Sequence[float]]], Mapping[int, Union[int, Sequence[float]]]]
 
 
 def _is_scalar(x: Any) -> bool:
-    return np.ndim(x) == 0 and not isinstance(x, (str, bytes))
+    if isinstance(x, np.ndarray):
+        return x.ndim == 0
+    return bool(np.isscalar(x)) and not isinstance(x, (str, bytes))
 
 
 def _coordinate_points(spec: Any, low: float, high: float, where: str) -> np.ndarray:
@@ -645,8 +651,8 @@ class DiscretizeActions(gym.ActionWrapper):
         self.bin_values: list[np.ndarray] = self._parse_bins(bins, low, high)
         sizes = np.array([len(v) for v in self.bin_values], dtype=np.int64)
         self.action_space = spaces.MultiDiscrete(np.concatenate([nvec, sizes]).astype(np.int64))
-        self._offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if self.n_continuous else np.zeros(0, np.int64)
-        self._table = np.concatenate(self.bin_values) if self.n_continuous else np.zeros(0, np.float32)
+        self._offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)[: self.n_continuous]
+        self._table = np.concatenate([np.zeros(0, np.float32), *self.bin_values])
         self._nvec = self.action_space.nvec
 
     def _parse_bins(self, bins: Any, low: np.ndarray, high: np.ndarray) -> list[np.ndarray]:
@@ -710,12 +716,16 @@ class DiscretizeActions(gym.ActionWrapper):
         if isinstance(self._inner_box, HybridBox):
             n = self.n_discrete + self.n_continuous
             if a.ndim == 0 or a.shape[-1] != n:
-                raise ValueError(f"DiscretizeActions.encode: expected hybrid actions with last dimension {n}, got shape {a.shape}")
+                raise ValueError(
+                    f"DiscretizeActions.encode: expected hybrid actions with last dimension {n}, got shape {a.shape}"
+                )
             flat = a
         else:
             shape = self._inner_box.shape
             if a.shape[a.ndim - len(shape) :] != shape:
-                raise ValueError(f"DiscretizeActions.encode: expected actions of shape {shape} (plus batch dims), got {a.shape}")
+                raise ValueError(
+                    f"DiscretizeActions.encode: expected actions of shape {shape} (plus batch dims), got {a.shape}"
+                )
             flat = a.reshape(a.shape[: a.ndim - len(shape)] + (-1,))
         out = np.empty(flat.shape, dtype=np.int64)
         out[..., : self.n_discrete] = np.clip(np.rint(flat[..., : self.n_discrete]), 0, self._nvec[: self.n_discrete] - 1)

@@ -1,0 +1,143 @@
+# Branching Dueling Q-Network (sb3_branching.BDQ) in rl-zoo3 format:  python -m sb3_branching train --algo bdq --env ID
+# BDQ acts on MultiDiscrete actions: HybridActionWrapper, then DiscretizeActions for the continuous coordinates
+# (thesis 4.3: 36 points over [-180, 180] for MineRL; the 3-point {-10, 0, 10} variant for the +-10 degree Doom
+# turn/look). "<env id>:<variant>" keys are selected with --variant NAME; --demos DIR selects "demo".
+#
+# MineRL entries: the thesis' values (4.3.1 BDQ): 4 stacked frames, batch 32, gamma 0.99, lr 2.5e-4, prioritized
+# replay eps 1e-4, epsilon annealed over 1e6 steps (to 0.1), buffer 1e6 (lazy frame storage: frame_stack=4).
+# BDQ_DEMO (4.3.2, DQfD): pretraining 50,000 steps; the DQfD loss weights (l1 = 0, l2 = 1, l3 = 1e-5, eps_demo 0.01,
+# eps_agent 1e-4) are to be added as BDQ keyword arguments once BDQ exposes them (see the report of issue 6).
+# Doom and toy entries: UNTUNED starting points.
+
+sb3_branching/HybridTarget-v0:
+  n_timesteps: 5000
+  policy: MlpPolicy
+  env_wrapper:
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.common.wrappers.DiscretizeActions:
+        bins: 5
+  buffer_size: 10000
+  learning_starts: 200
+  batch_size: 32
+  learning_rate: !!float 1e-3
+  gamma: 0.9
+  train_freq: 1
+  target_update_interval: 250
+  exploration_fraction: 0.3
+  exploration_final_eps: 0.05
+
+# --- ViZDoom (untuned) ------------------------------------------------------------------------------------------------
+sb3_branching/DoomNavigateDense-v0: &doom
+  n_timesteps: 200000
+  policy: MultiInputPolicy
+  env_wrapper: &doom-wrappers
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.common.wrappers.DiscretizeActions:
+        bins: [-10, 0, 10]
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  frame_stack: 4
+  replay_buffer_kwargs: "dict(frame_stack=4)"
+  buffer_size: 50000
+  learning_starts: 1000
+  batch_size: 32
+  learning_rate: !!float 2.5e-4
+  gamma: 0.99
+  train_freq: 4
+  target_update_interval: 1000
+  exploration_fraction: 0.5
+  exploration_final_eps: 0.05
+
+"sb3_branching/DoomNavigateDense-v0:reduced": &doom-reduced
+  <<: *doom
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.common.wrappers.DiscretizeActions:
+        bins: [-10, 0, 10]
+
+"sb3_branching/DoomNavigateDense-v0:demo":
+  <<: *doom
+  callback: &doom-demo
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
+        env_name: DoomNavigateDense-v0
+        pretrain_steps: 5000      # DQfD pretraining phase
+        batch_size: 32
+        every_episodes: 0         # DQfD keeps the demonstrations in the replay buffer instead
+
+"sb3_branching/DoomNavigateDense-v0:demo-reduced":
+  <<: *doom-reduced
+  callback: *doom-demo
+
+sb3_branching/DoomNavigate-v0:
+  <<: *doom
+
+sb3_branching/DoomAttack-v0:
+  <<: *doom
+  monitor_kwargs: "dict()"
+
+# --- MineRL (thesis values) -------------------------------------------------------------------------------------------
+sb3_branching/MineRLNavigateDense-v0: &minerl
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  env_wrapper:
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.common.wrappers.DiscretizeActions:
+        bins: 36
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  frame_stack: 4
+  replay_buffer_kwargs: "dict(frame_stack=4, priority_eps=1e-4)"
+  buffer_size: 1000000
+  learning_starts: 10000    # not in the thesis
+  batch_size: 32
+  learning_rate: !!float 2.5e-4
+  gamma: 0.99
+  train_freq: 4             # not in the thesis
+  target_update_interval: 10000   # not in the thesis
+  exploration_fraction: 1.0       # 1e6 annealing steps of 1e6
+  exploration_final_eps: 0.1
+
+"sb3_branching/MineRLNavigateDense-v0:reduced": &minerl-reduced
+  <<: *minerl
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.common.wrappers.DiscretizeActions:
+        bins: 36
+
+"sb3_branching/MineRLNavigateDense-v0:demo":
+  <<: *minerl
+  callback: &minerl-demo-navigate
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: MineRLNavigateDense-v0
+        pretrain_steps: 50000
+        batch_size: 32
+        every_episodes: 0
+
+"sb3_branching/MineRLNavigateDense-v0:demo-reduced":
+  <<: *minerl-reduced
+  callback: *minerl-demo-navigate
+
+sb3_branching/MineRLNavigate-v0:
+  <<: *minerl
+
+sb3_branching/MineRLTreechop-v0: &treechop
+  <<: *minerl
+
+"sb3_branching/MineRLTreechop-v0:reduced":
+  <<: *minerl-reduced
+
+"sb3_branching/MineRLTreechop-v0:demo":
+  <<: *treechop
+  callback: &minerl-demo-treechop
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: MineRLTreechop-v0
+        pretrain_steps: 50000
+        batch_size: 32
+        every_episodes: 0
+
+"sb3_branching/MineRLTreechop-v0:demo-reduced":
+  <<: *minerl-reduced
+  callback: *minerl-demo-treechop

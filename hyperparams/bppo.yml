@@ -1,0 +1,145 @@
+# Branching PPO (sb3_branching.BPPO) in rl-zoo3 format:  python -m sb3_branching train --algo bppo --env ID
+# Keys are env ids; "<env id>:<variant>" keys are selected with --variant NAME (reduced, demo, demo-reduced);
+# --demos DIR selects the "demo" variant and fills the data_dir of its LearnFromDemonstrations callback.
+#
+# MineRL entries: the thesis' values (4.3.3 BPPO, 4.3.4 BPPO_DEMO, 4.3.5 reduced action space): batch 32,
+# gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
+# env), Gaussian std fixed at 1, pretraining M = 50,000 steps, c = 2, m = 500. Not in the thesis (our choice):
+# n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps.
+# Doom entries: UNTUNED starting points (not measured beyond smoke runs); the toy entry is for tests and demos.
+
+sb3_branching/HybridTarget-v0:
+  n_timesteps: 20000
+  policy: MlpPolicy
+  env_wrapper: sb3_branching.HybridActionWrapper
+  n_envs: 1
+  n_steps: 256
+  batch_size: 64
+  n_epochs: 4
+  segment_length: 8
+  branch_loss: mean
+  learning_rate: !!float 1e-3
+  gamma: 0.9
+  ent_coef: 0.0
+
+# --- ViZDoom (untuned) ------------------------------------------------------------------------------------------------
+sb3_branching/DoomNavigateDense-v0: &doom-navigate
+  n_timesteps: 200000
+  policy: MultiInputPolicy
+  env_wrapper: sb3_branching.HybridActionWrapper
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  n_envs: 1
+  n_steps: 1024
+  segment_length: 8
+  batch_size: 64
+  n_epochs: 4
+  branch_loss: mean
+  learning_rate: !!float 2.5e-4
+  gamma: 0.99
+  clip_range: 0.2
+  ent_coef: 0.01
+
+"sb3_branching/DoomNavigateDense-v0:reduced": &doom-navigate-reduced
+  <<: *doom-navigate
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+
+# demonstrations recorded with examples/record_demonstrations.py (the scripted DoomNavigateExpert)
+"sb3_branching/DoomNavigateDense-v0:demo":
+  <<: *doom-navigate
+  callback:
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
+        env_name: DoomNavigateDense-v0
+        pretrain_steps: 5000      # M
+        batch_size: 64
+        every_episodes: 2         # c
+        gradient_steps: 100       # m
+
+"sb3_branching/DoomNavigateDense-v0:demo-reduced":
+  <<: *doom-navigate-reduced
+  callback:
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: DoomNavigateDense-v0
+        pretrain_steps: 5000
+        batch_size: 64
+        every_episodes: 2
+        gradient_steps: 100
+
+sb3_branching/DoomNavigate-v0:
+  <<: *doom-navigate
+
+sb3_branching/DoomAttack-v0: &doom-attack
+  <<: *doom-navigate
+  monitor_kwargs: "dict()"
+
+"sb3_branching/DoomAttack-v0:reduced":
+  <<: *doom-attack
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+
+# --- MineRL (thesis values) -------------------------------------------------------------------------------------------
+sb3_branching/MineRLNavigateDense-v0: &minerl
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  env_wrapper: sb3_branching.HybridActionWrapper
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  n_envs: 1                 # one game: N processes are simulated with segment_length (4.2.4)
+  n_steps: 1024             # N x T = 128 x 8
+  segment_length: 8         # T
+  batch_size: 32
+  n_epochs: 4               # not in the thesis
+  branch_loss: mean
+  learning_rate: !!float 2.5e-4
+  gamma: 0.99
+  clip_range: 0.2
+  ent_coef: 0.01            # not in the thesis
+  policy_kwargs: "dict(fixed_std=1.0)"
+
+"sb3_branching/MineRLNavigateDense-v0:reduced": &minerl-reduced
+  <<: *minerl
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+
+"sb3_branching/MineRLNavigateDense-v0:demo":
+  <<: *minerl
+  callback: &minerl-demo-navigate
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT): the MineRL dataset root
+        env_name: MineRLNavigateDense-v0
+        pretrain_steps: 50000     # M
+        batch_size: 32
+        every_episodes: 2         # c
+        gradient_steps: 500       # m
+
+"sb3_branching/MineRLNavigateDense-v0:demo-reduced":
+  <<: *minerl-reduced
+  callback: *minerl-demo-navigate
+
+sb3_branching/MineRLNavigate-v0:
+  <<: *minerl
+
+sb3_branching/MineRLTreechop-v0: &treechop
+  <<: *minerl
+
+"sb3_branching/MineRLTreechop-v0:reduced": &treechop-reduced
+  <<: *minerl-reduced
+
+"sb3_branching/MineRLTreechop-v0:demo":
+  <<: *treechop
+  callback: &minerl-demo-treechop
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: MineRLTreechop-v0
+        pretrain_steps: 50000
+        batch_size: 32
+        every_episodes: 2
+        gradient_steps: 500
+
+"sb3_branching/MineRLTreechop-v0:demo-reduced":
+  <<: *treechop-reduced
+  callback: *minerl-demo-treechop

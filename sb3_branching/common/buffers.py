@@ -1,0 +1,826 @@
+"""
+Replay storage for the value-based branching algorithms (thesis 3.1, 3.2, 4.3.1).
+
+* :class:`SumTree`: a vectorised (numpy) sum tree with a matching min tree: batched updates and batched
+  stratified sampling cost a handful of numpy calls per tree level, never a Python loop over items.
+* :class:`PrioritizedReplayBuffer`: a Stable-Baselines3 ``ReplayBuffer`` with proportional prioritisation
+  (Schaul et al. 2016) and an optional lazy frame-stack storage for pixel observations that stores every frame
+  once and rebuilds the stacks at sample time.
+
+Leaf layout (shared by the tree, ``samples.indices`` and :meth:`PrioritizedReplayBuffer.update_priorities`): the
+transition stored at row ``r`` for environment ``e`` is leaf ``r * n_envs + e``. Everything that maps leaves to
+storage goes through :meth:`PrioritizedReplayBuffer._leaves_to_storage`, and the priority bonus of a leaf through
+:meth:`PrioritizedReplayBuffer._priority_bonus`, so that permanent demonstration entries (DQfD: their own segment of
+leaves that is never overwritten, with their own ``eps_demo`` bonus) can be added as a further leaf segment.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Hashable, NamedTuple, Sequence
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.preprocessing import get_obs_shape, is_image_space, is_image_space_channels_first
+from stable_baselines3.common.vec_env import VecNormalize
+
+__all__ = ["PrioritizedReplayBuffer", "PrioritizedReplayBufferSamples", "SumTree"]
+
+
+class PrioritizedReplayBufferSamples(NamedTuple):
+    """
+    A sampled batch. The first six fields are those of SB3's ``ReplayBufferSamples`` (same order), so stock
+    algorithms read it unchanged.
+
+    :param observations: observations (a dict of tensors for Dict observation spaces)
+    :param actions: actions as stored
+    :param next_observations: next observations
+    :param dones: ``1`` for true terminations (timeouts bootstrap and give ``0``), shape ``(batch, 1)``
+    :param rewards: rewards, shape ``(batch, 1)``
+    :param discounts: per-sample discount (n-step returns), ``None`` for 1-step transitions
+    :param weights: importance-sampling weights ``(batch, 1)`` (max-normalised), ``None`` for uniform replay
+    :param indices: leaf ids of the sampled transitions, to pass to ``update_priorities``
+    """
+
+    observations: th.Tensor | dict[str, th.Tensor]
+    actions: th.Tensor
+    next_observations: th.Tensor | dict[str, th.Tensor]
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    weights: th.Tensor | None = None
+    indices: np.ndarray | None = None
+
+
+class SumTree:
+    """
+    A sum tree over ``capacity`` non-negative leaf values, vectorised with numpy, plus the smallest positive leaf.
+
+    Nodes have ``fanout`` children; levels are reduced until at most ``top_size`` nodes remain, and that top level
+    is searched with one ``cumsum`` + ``searchsorted`` (one level below the top up to ``fanout * top_size`` leaves,
+    two up to ``fanout**2 * top_size``). Every operation is batched and costs a few numpy calls per level:
+
+    * :meth:`update` writes the leaves and adds each leaf's change to its ancestors (``np.add.at``, exact for
+      repeated indices: the last value of a repeated leaf wins). Every ``rebuild_interval`` updates the inner levels
+      are recomputed from the leaves, so rounding never accumulates.
+    * :meth:`find` descends from the top with a prefix sum over each visited node's children.
+    * :meth:`min` is kept exactly: lowered on the fly, recomputed from the leaves (O(capacity)) only after the
+      current minimum leaf itself was raised or cleared.
+
+    Leaves with value 0 (empty or invalid entries) are never returned by :meth:`sample` and are ignored by :meth:`min`.
+
+    :param capacity: number of leaves
+    :param fanout: children per node
+    :param top_size: largest top level searched by a prefix sum
+    :param rebuild_interval: updates between exact recomputations of the inner levels
+    """
+
+    def __init__(self, capacity: int, fanout: int = 32, top_size: int = 4096, rebuild_interval: int = 10000):
+        if int(capacity) < 1:
+            raise ValueError(f"SumTree: capacity must be >= 1, got {capacity}")
+        if int(fanout) < 2:
+            raise ValueError(f"SumTree: fanout must be >= 2, got {fanout}")
+        if int(top_size) < 1:
+            raise ValueError(f"SumTree: top_size must be >= 1, got {top_size}")
+        if int(rebuild_interval) < 1:
+            raise ValueError(f"SumTree: rebuild_interval must be >= 1, got {rebuild_interval}")
+        self.capacity = int(capacity)
+        self.fanout = int(fanout)
+        self.top_size = int(top_size)
+        self.rebuild_interval = int(rebuild_interval)
+        sizes = []
+        n = self.capacity
+        while n > self.top_size:
+            n_pad = -(-n // self.fanout) * self.fanout
+            sizes.append(n_pad)
+            n = n_pad // self.fanout
+        sizes.append(n)
+        # Level 0 holds the leaves, the last level is the top. Block views are rebuilt on every call (cheap) rather
+        # than stored, so that pickling the tree keeps each level a single array.
+        self._sums = [np.zeros(s, dtype=np.float64) for s in sizes]
+        self._last_writer = np.zeros(sizes[0], dtype=np.int64)
+        self._min = np.inf
+        self._min_stale = False
+        self._n_updates = 0
+        self._cache: dict[tuple[str, int], np.ndarray] = {}
+
+    @property
+    def leaves(self) -> np.ndarray:
+        """The leaf values (read only: write through :meth:`update`)."""
+        return self._sums[0][: self.capacity]
+
+    def total(self) -> float:
+        """Sum of all leaves."""
+        return float(self._sums[-1].sum())
+
+    def min(self) -> float:
+        """Smallest positive leaf (``inf`` if none)."""
+        if self._min_stale:
+            positive = self.leaves[self.leaves > 0]
+            self._min = float(positive.min()) if positive.size else np.inf
+            self._min_stale = False
+        return float(self._min)
+
+    def rebuild(self) -> None:
+        """Recompute every inner level exactly from the leaves."""
+        k = self.fanout
+        for level in range(len(self._sums) - 1):
+            child = self._sums[level]
+            parent = self._sums[level + 1]
+            parent[:] = 0.0
+            parent[: len(child) // k] = child.reshape(-1, k).sum(axis=1)
+
+    def update(self, indices: np.ndarray, values: np.ndarray, keep_zeros: bool = False) -> None:
+        """
+        Set leaves ``indices`` to ``values`` (a repeated index takes one of its values: numpy assignment order, in
+        practice the last) and refresh their ancestors.
+
+        :param indices: leaf indices, shape ``(n,)``
+        :param values: new non-negative values, shape ``(n,)``
+        :param keep_zeros: leaves that are currently 0 stay 0 (invalid entries are not revived)
+        """
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        vals = np.asarray(values, dtype=np.float64).reshape(-1)
+        if idx.size == 0:
+            return
+        leaves = self._sums[0]
+        old = leaves[idx]
+        if keep_zeros:
+            vals = np.where(old > 0, vals, 0.0)
+        leaves[idx] = vals
+        new = leaves[idx]
+        # One change per distinct leaf: only the entry that wrote a leaf last carries its change.
+        order = self._arange(idx.size)
+        self._last_writer[idx] = order
+        delta = np.where(self._last_writer[idx] == order, new - old, 0.0)
+        k = self.fanout
+        parents = idx
+        for level in range(1, len(self._sums)):
+            parents = parents // k
+            np.add.at(self._sums[level], parents, delta)
+        if not self._min_stale:
+            if np.min(old, where=old > 0, initial=np.inf) <= self._min:
+                # The current minimum leaf may have been raised or cleared.
+                lost = (old > 0) & (old <= self._min) & ((new > old) | (new <= 0))
+                self._min_stale = bool(lost.any())
+            if not self._min_stale:
+                self._min = min(self._min, float(np.min(new, where=new > 0, initial=np.inf)))
+        self._n_updates += 1
+        if self._n_updates % self.rebuild_interval == 0:
+            self.rebuild()
+
+    def _arange(self, n: int) -> np.ndarray:
+        out = self._cache.get(("arange", n))
+        if out is None:
+            out = self._cache[("arange", n)] = np.arange(n)
+        return out
+
+    def _prefix_buffer(self, n: int) -> np.ndarray:
+        """``(n, fanout + 1)`` scratch array for exclusive / inclusive prefix sums of ``n`` blocks."""
+        out = self._cache.get(("prefix", n))
+        if out is None:
+            out = self._cache[("prefix", n)] = np.zeros((n, self.fanout + 1))
+        return out
+
+    def _prefix_matrix(self) -> np.ndarray:
+        """``(fanout, fanout + 1)``: ``block @ M`` is ``[0, c_0, c_0 + c_1, ..., sum(c)]`` (a matmul beats cumsum)."""
+        out = self._cache.get(("matrix", 0))
+        if out is None:
+            k = self.fanout
+            out = self._cache[("matrix", 0)] = np.triu(np.ones((k, k + 1)), 1)
+        return out
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_cache"] = {}
+        return state
+
+    def find(self, values: np.ndarray, top_cumsum: np.ndarray | None = None) -> np.ndarray:
+        """
+        For each ``v`` in ``values`` (in ``[0, total)``), the leaf ``i`` with ``prefix(i) <= v < prefix(i + 1)``.
+
+        :param values: prefix-sum values, shape ``(n,)``
+        :param top_cumsum: ``np.cumsum`` of the top level, if the caller already has it
+        :return: leaf indices, shape ``(n,)``; values at the very top of a node's range may land on a zero leaf
+            through rounding (:meth:`sample` checks)
+        """
+        v = np.asarray(values, dtype=np.float64).reshape(-1)
+        top = self._sums[-1]
+        cs = np.cumsum(top) if top_cumsum is None else top_cumsum
+        idx = np.searchsorted(cs, v, side="right")
+        np.minimum(idx, len(top) - 1, out=idx)
+        v = v - (cs[idx] - top[idx])
+        if len(self._sums) > 1:
+            k = self.fanout
+            prefix = self._prefix_buffer(len(v))
+            inclusive = prefix[:, 1:]
+            matrix = self._prefix_matrix()
+            rows = self._arange(len(v))
+            for level in range(len(self._sums) - 2, -1, -1):
+                np.matmul(np.take(self._sums[level].reshape(-1, k), idx, axis=0), matrix, out=prefix)
+                j = (inclusive <= v[:, None]).view(np.int8).sum(axis=1, dtype=np.int64)
+                np.minimum(j, k - 1, out=j)
+                v -= prefix[rows, j]
+                idx = idx * k + j
+        return idx
+
+    def sample(self, batch_size: int, rng: Any = np.random) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Stratified proportional sampling: the range ``[0, total)`` is cut into ``batch_size`` equal segments and one
+        leaf is drawn uniformly (by value) in each.
+
+        :param batch_size: number of leaves
+        :param rng: source of uniform numbers (``np.random`` by default, so SB3's ``set_random_seed`` applies)
+        :return: leaf indices (with positive values) and their values
+        """
+        cs = np.cumsum(self._sums[-1])
+        total = float(cs[-1])
+        if not total > 0:
+            raise ValueError("SumTree.sample: every leaf is zero, there is nothing to sample")
+        u = (self._arange(batch_size) + rng.random(batch_size)) * (total / batch_size)
+        leaves = self.find(u, cs)
+        values = self._sums[0][leaves]
+        for _ in range(8):
+            if values.min() > 0:
+                return leaves, values
+            bad = ~(values > 0)
+            # Rounding at a node's upper edge: redraw those few uniformly over the whole range.
+            leaves[bad] = self.find(rng.random(int(bad.sum())) * total * (1.0 - 1e-9), cs)
+            values = self._sums[0][leaves]
+        self.rebuild()
+        raise RuntimeError("SumTree.sample: could not draw a leaf with positive priority (the tree was rebuilt)")
+
+
+def _stack_axis(space: spaces.Box) -> int:
+    """Axis VecFrameStack stacks on, as seen after SB3's VecTransposeImage: channels of images, else the last."""
+    if is_image_space(space, check_channels=False) and is_image_space_channels_first(space):
+        return 0
+    return len(space.shape) - 1
+
+
+class PrioritizedReplayBuffer(ReplayBuffer):
+    """
+    Proportional prioritized replay (Schaul et al. 2016; thesis 3.1) as a Stable-Baselines3 ``ReplayBuffer``.
+
+    * ``P(i) = p_i^alpha / sum_k p_k^alpha``; new transitions get the largest priority seen so far; after a
+      gradient step ``update_priorities(indices, td_errors)`` sets ``p_i = sum_d |delta_d| + priority_eps``
+      (eq. 3.2.6; a 1-D ``td_errors`` is one error per transition).
+    * Importance weights ``w_i = (N P(i))^-beta / max_j (N P(j))^-beta`` (normalised by the buffer-wide maximum);
+      :meth:`anneal_beta` moves ``beta`` from its initial value to ``final_beta`` (BDQ calls it with the training
+      progress). Stock SB3 algorithms (``DQN(..., replay_buffer_class=PrioritizedReplayBuffer)``) read the batch
+      unchanged; without calls to ``update_priorities`` every transition keeps the same priority.
+    * ``prioritized=False``: uniform replay over the valid transitions (``weights`` is ``None``), same storage.
+    * Box, Discrete, MultiDiscrete, MultiBinary and Dict observations; any ``n_envs``; ``optimize_memory_usage``
+      (next observations read from the following row, as in SB3, so it needs ``handle_timeout_termination=False``
+      unless every key uses the lazy frame storage, which keeps true final observations).
+
+    **Stacked pixel frames** (``frame_stack=k``, thesis: 4 x 64x64x3 frames, buffer 1e6). Stacking in the env with
+    ``VecFrameStack(venv, k)`` and storing obs and next_obs keeps every frame ``2k`` times (~98 GB for 1e6
+    transitions). With ``frame_stack=k`` the buffer keeps the newest frame of each observation once in a frame ring
+    and rebuilds both stacks at sample time, exactly as VecFrameStack produced them (zeros before the first frame of
+    an episode, true final frames at terminations and timeouts): 1e6 transitions of 4 x 64x64x3 take about
+    ``1.05e6 * 12288`` bytes (~12.9 GB). Enable it with::
+
+        env = VecFrameStack(make_vec_env(...), n_stack=4)
+        model = BDQ("CnnPolicy", env, replay_buffer_kwargs=dict(frame_stack=4))
+
+    The stacking axis is the channel axis of image keys (after SB3's automatic ``VecTransposeImage``) and the last
+    axis otherwise (``frame_stack_axis`` overrides). The frame ring holds ``frame_capacity`` frames per env (default
+    ``1.05 * rows + 2k``); an episode of length ``L`` uses ``L + 1`` frames, so with episodes shorter than ~20 steps
+    the oldest transitions expire (priority 0) before their row is overwritten. Observations are checked on the way
+    in: an observation that does not continue the previous transition starts a new episode and must carry
+    VecFrameStack's zero padding.
+
+    :param buffer_size: total number of transitions (split over ``n_envs`` as in SB3)
+    :param observation_space: observation space
+    :param action_space: action space
+    :param device: torch device of the sampled tensors
+    :param n_envs: number of parallel environments
+    :param optimize_memory_usage: store each (non-lazy) observation once (next observation = following row)
+    :param handle_timeout_termination: timeouts (``TimeLimit.truncated``) bootstrap
+    :param alpha: prioritisation exponent (0 = uniform probabilities)
+    :param beta: initial importance-sampling exponent
+    :param final_beta: importance-sampling exponent at the end of :meth:`anneal_beta`
+    :param priority_eps: priority bonus added to ``sum_d |delta_d|`` (thesis: 1e-4)
+    :param prioritized: ``False`` for uniform replay with the same storage
+    :param frame_stack: number of stacked frames ``k`` in the observations; ``k > 1`` enables the lazy storage
+    :param frame_stack_keys: Dict observations: the keys stacked by VecFrameStack (default: every key)
+    :param frame_stack_axis: stacking axis of the observation (an int, or a ``{key: axis}`` mapping)
+    :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``)
+    :param tree_fanout: children per sum-tree node
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        alpha: float = 0.6,
+        beta: float = 0.4,
+        final_beta: float = 1.0,
+        priority_eps: float = 1e-4,
+        prioritized: bool = True,
+        frame_stack: int = 1,
+        frame_stack_keys: Sequence[str] | None = None,
+        frame_stack_axis: int | dict[str, int] | None = None,
+        frame_capacity: int | None = None,
+        tree_fanout: int = 32,
+    ):
+        self._check_arguments(buffer_size, n_envs, alpha, beta, final_beta, priority_eps, frame_stack)
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        self.buffer_size = max(int(buffer_size) // int(n_envs), 1)
+        self.optimize_memory_usage = bool(optimize_memory_usage)
+        self.handle_timeout_termination = bool(handle_timeout_termination)
+        self.alpha = float(alpha)
+        self.initial_beta = float(beta)
+        self.beta = float(beta)
+        self.final_beta = float(final_beta)
+        self.priority_eps = float(priority_eps)
+        self.prioritized = bool(prioritized)
+        self.frame_stack = int(frame_stack)
+        self.max_priority = 1.0
+
+        self._dict_obs = isinstance(observation_space, spaces.Dict)
+        subspaces: dict[Hashable, spaces.Space] = (
+            dict(observation_space.spaces) if self._dict_obs else {None: observation_space}
+        )  # type: ignore[attr-defined]
+        self._shapes: dict[Hashable, tuple[int, ...]] = {key: tuple(get_obs_shape(sub)) for key, sub in subspaces.items()}  # type: ignore[arg-type]
+        self._lazy_keys: list[Hashable] = []
+        if self.frame_stack > 1:
+            self._lazy_keys = self._select_lazy_keys(subspaces, frame_stack_keys)
+        elif frame_stack_keys is not None:
+            raise ValueError("PrioritizedReplayBuffer: frame_stack_keys needs frame_stack > 1")
+        self._full_keys = [key for key in subspaces if key not in self._lazy_keys]
+        if self.optimize_memory_usage and self._full_keys and max(int(buffer_size) // int(n_envs), 1) < 2:
+            raise ValueError(
+                "PrioritizedReplayBuffer: optimize_memory_usage needs at least 2 rows (buffer_size >= 2 * n_envs)"
+            )
+        if self.optimize_memory_usage and self.handle_timeout_termination and self._full_keys:
+            raise ValueError(
+                "PrioritizedReplayBuffer does not support optimize_memory_usage = True "
+                "and handle_timeout_termination = True simultaneously (the final observation of a timeout would be "
+                "overwritten); pass handle_timeout_termination=False, or use the lazy frame storage (frame_stack)."
+            )
+        rows, n = self.buffer_size, self.n_envs
+        dtypes = {key: sub.dtype for key, sub in subspaces.items()}
+        self._obs = {key: np.zeros((rows, n, *self._shapes[key]), dtype=dtypes[key]) for key in self._full_keys}
+        self._next_obs = (
+            {}
+            if self.optimize_memory_usage
+            else {key: np.zeros((rows, n, *self._shapes[key]), dtype=dtypes[key]) for key in self._full_keys}
+        )
+        self.actions = np.zeros((rows, n, self.action_dim), dtype=self._maybe_cast_dtype(action_space.dtype))
+        self.rewards = np.zeros((rows, n), dtype=np.float32)
+        self.dones = np.zeros((rows, n), dtype=np.float32)
+        self.timeouts = np.zeros((rows, n), dtype=np.float32)
+        self._n_adds = 0
+
+        self._init_frames(subspaces, frame_stack_axis, frame_capacity)
+        index_rows = rows if self._lazy_keys else 0
+        self._newest = np.zeros((index_rows, n), dtype=np.int64)  # absolute id of the newest frame of each obs stack
+        self._nvalid = np.zeros((index_rows, n), dtype=np.int16)  # frames of the obs stack that belong to its episode
+        self._frame_total = np.zeros(n, dtype=np.int64)
+        self._next_nvalid = np.zeros(n, dtype=np.int16)
+        self._episode_start = np.ones(n, dtype=bool)
+        self._dead_upto = np.zeros(n, dtype=np.int64)  # per env: rows added before this count have expired
+
+        self.tree = SumTree(rows * n, fanout=tree_fanout) if self.prioritized else None
+        self._last_indices: np.ndarray | None = None
+        self._warn_if_too_large()
+
+    # --- construction helpers ------------------------------------------------------------------------------------
+    @staticmethod
+    def _check_arguments(
+        buffer_size: int, n_envs: int, alpha: float, beta: float, final_beta: float, priority_eps: float, frame_stack: int
+    ) -> None:
+        if int(buffer_size) < 1:
+            raise ValueError(f"PrioritizedReplayBuffer: buffer_size must be >= 1, got {buffer_size}")
+        if int(n_envs) < 1:
+            raise ValueError(f"PrioritizedReplayBuffer: n_envs must be >= 1, got {n_envs}")
+        if not (np.isfinite(alpha) and alpha >= 0):
+            raise ValueError(f"PrioritizedReplayBuffer: alpha must be a finite number >= 0, got {alpha}")
+        for name, value in (("beta", beta), ("final_beta", final_beta)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"PrioritizedReplayBuffer: {name} must be a finite number >= 0, got {value}")
+        if not (np.isfinite(priority_eps) and priority_eps > 0):
+            raise ValueError(f"PrioritizedReplayBuffer: priority_eps must be > 0, got {priority_eps}")
+        if isinstance(frame_stack, bool) or int(frame_stack) != frame_stack or frame_stack < 1:
+            raise ValueError(f"PrioritizedReplayBuffer: frame_stack must be an int >= 1, got {frame_stack!r}")
+
+    def _init_frames(
+        self,
+        subspaces: dict[Hashable, spaces.Space],
+        frame_stack_axis: int | dict[str, int] | None,
+        frame_capacity: int | None,
+    ) -> None:
+        """Lazy frame storage: one frame ring per stacked key (the bookkeeping is shared by the keys)."""
+        rows, n = self.buffer_size, self.n_envs
+        self._frames: dict[Hashable, np.ndarray] = {}
+        self._frame_axis: dict[Hashable, int] = {}
+        self._frame_channels: dict[Hashable, int] = {}
+        if self._lazy_keys:
+            k = self.frame_stack
+            self.frame_capacity = int(frame_capacity) if frame_capacity is not None else rows + rows // 20 + 2 * k
+            if self.frame_capacity < 2 * k + 2:
+                raise ValueError(
+                    f"PrioritizedReplayBuffer: frame_capacity must be >= 2 * frame_stack + 2, got {frame_capacity}"
+                )
+            for key in self._lazy_keys:
+                shape = self._shapes[key]
+                axis = self._axis_for(key, subspaces[key], frame_stack_axis)
+                if shape[axis] % k != 0:
+                    raise ValueError(
+                        f"PrioritizedReplayBuffer: observation{'' if key is None else f' key {key!r}'} of shape {shape} "
+                        f"cannot hold frame_stack={k} frames on axis {axis} ({shape[axis]} is not a multiple of {k})"
+                    )
+                channels = shape[axis] // k
+                frame_shape = (*shape[:axis], channels, *shape[axis + 1 :])
+                self._frame_axis[key] = axis
+                self._frame_channels[key] = channels
+                self._frames[key] = np.zeros((self.frame_capacity, n, *frame_shape), dtype=subspaces[key].dtype)
+            self._last_next = {key: np.zeros((n, *self._shapes[key]), dtype=subspaces[key].dtype) for key in self._lazy_keys}
+        else:
+            self.frame_capacity = 0
+            self._last_next = {}
+
+    def _select_lazy_keys(self, subspaces: dict[Hashable, spaces.Space], keys: Sequence[str] | None) -> list[Hashable]:
+        if not self._dict_obs:
+            if keys is not None:
+                raise ValueError("PrioritizedReplayBuffer: frame_stack_keys only applies to Dict observation spaces")
+            selected: list[Hashable] = [None]
+        else:
+            selected = list(subspaces) if keys is None else list(keys)
+            unknown = [key for key in selected if key not in subspaces]
+            if unknown:
+                raise ValueError(
+                    f"PrioritizedReplayBuffer: frame_stack_keys {unknown} are not observation keys {list(subspaces)}"
+                )
+        for key in selected:
+            if not isinstance(subspaces[key], spaces.Box):
+                raise ValueError(
+                    f"PrioritizedReplayBuffer: frame_stack needs Box observations (as VecFrameStack), "
+                    f"got {subspaces[key]}{'' if key is None else f' for key {key!r}'}"
+                )
+        return selected
+
+    @staticmethod
+    def _axis_for(key: Hashable, space: spaces.Box, frame_stack_axis: int | dict[str, int] | None) -> int:
+        ndim = len(space.shape)
+        axis: int | None
+        if isinstance(frame_stack_axis, dict):
+            axis = frame_stack_axis.get(key)  # type: ignore[arg-type]
+        else:
+            axis = frame_stack_axis
+        if axis is None:
+            return _stack_axis(space)
+        if not -ndim <= int(axis) < ndim:
+            raise ValueError(f"PrioritizedReplayBuffer: frame_stack_axis {axis} is out of range for shape {space.shape}")
+        return int(axis) % ndim
+
+    def _warn_if_too_large(self) -> None:
+        arrays = [*self._obs.values(), *self._next_obs.values(), *self._frames.values(), self.actions]
+        total = sum(a.nbytes for a in arrays) + 4 * self.rewards.nbytes
+        available = None
+        try:
+            import psutil
+
+            available = psutil.virtual_memory().available
+        except ImportError:
+            try:
+                with open("/proc/meminfo") as fh:
+                    for line in fh:
+                        if line.startswith("MemAvailable:"):
+                            available = int(line.split()[1]) * 1024
+            except OSError:
+                pass
+        if available is not None and total > available:
+            warnings.warn(
+                "This system does not have apparently enough memory to store the complete "
+                f"replay buffer {total / 1e9:.2f}GB > {available / 1e9:.2f}GB"
+            )
+
+    @property
+    def lazy_frames(self) -> bool:
+        """Whether the lazy frame-stack storage is used."""
+        return bool(self._lazy_keys)
+
+    def nbytes(self) -> int:
+        """Bytes allocated for the stored data (observations, frames, actions, rewards, flags, index and tree)."""
+        arrays = [*self._obs.values(), *self._next_obs.values(), *self._frames.values(), self.actions, self.rewards]
+        arrays += [self.dones, self.timeouts, self._newest, self._nvalid]
+        total = sum(a.nbytes for a in arrays)
+        if self.tree is not None:
+            total += sum(a.nbytes for a in self.tree._sums) + self.tree._last_writer.nbytes
+        return int(total)
+
+    # --- adding ----------------------------------------------------------------------------------------------------
+    def _as_batch(self, obs: Any, key: Hashable) -> np.ndarray:
+        value = obs[key] if self._dict_obs else obs
+        return np.asarray(value).reshape((self.n_envs, *self._shapes[key]))
+
+    def add(
+        self,
+        obs: np.ndarray | dict[str, np.ndarray],
+        next_obs: np.ndarray | dict[str, np.ndarray],
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        pos = self.pos
+        for key in self._full_keys:
+            self._obs[key][pos] = self._as_batch(obs, key)
+            if self.optimize_memory_usage:
+                self._obs[key][(pos + 1) % self.buffer_size] = self._as_batch(next_obs, key)
+            else:
+                self._next_obs[key][pos] = self._as_batch(next_obs, key)
+        if self._lazy_keys:
+            self._add_frames(pos, obs, next_obs, done)
+        self.actions[pos] = np.asarray(action).reshape((self.n_envs, self.action_dim))
+        self.rewards[pos] = np.asarray(reward)
+        self.dones[pos] = np.asarray(done)
+        if self.handle_timeout_termination:
+            self.timeouts[pos] = np.array([info.get("TimeLimit.truncated", False) for info in infos])
+        self._n_adds += 1
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+        expired = self._expire_rows() if self._lazy_keys else None
+        if self.tree is not None:
+            envs = np.arange(self.n_envs)
+            leaves = [pos * self.n_envs + envs]
+            values = [np.full(self.n_envs, self.max_priority**self.alpha)]
+            if self.optimize_memory_usage and self._full_keys and self.full:
+                # The oldest row's observation has just been overwritten by this next observation.
+                leaves.append(self.pos * self.n_envs + envs)
+                values.append(np.zeros(self.n_envs))
+            if expired is not None and expired.size:
+                leaves.append(expired)
+                values.append(np.zeros(expired.size))
+            self.tree.update(np.concatenate(leaves), np.concatenate(values))
+
+    def _newest_slice(self, key: Hashable) -> tuple[slice, ...]:
+        axis, c = self._frame_axis[key], self._frame_channels[key]
+        return (slice(None),) * (1 + axis) + (slice(self._shapes[key][axis] - c, None),)
+
+    def _older_slice(self, key: Hashable) -> tuple[slice, ...]:
+        axis, c = self._frame_axis[key], self._frame_channels[key]
+        return (slice(None),) * (1 + axis) + (slice(0, self._shapes[key][axis] - c),)
+
+    def _add_frames(self, pos: int, obs: Any, next_obs: Any, done: np.ndarray) -> None:
+        n, k, cap = self.n_envs, self.frame_stack, self.frame_capacity
+        envs = np.arange(n)
+        start = self._episode_start.copy()
+        batches = {key: self._as_batch(obs, key) for key in self._lazy_keys}
+        cont = np.flatnonzero(~start)
+        if cont.size:
+            # An observation that does not continue the previous transition begins a new episode (e.g. after an env
+            # reset between two learn() calls).
+            for key, o in batches.items():
+                same = (o[cont] == self._last_next[key][cont]).reshape(cont.size, -1).all(axis=1)
+                start[cont[~same]] = True
+        begin = np.flatnonzero(start)
+        if begin.size:
+            for key, o in batches.items():
+                older = o[begin][self._older_slice(key)]
+                if np.any(older):
+                    raise ValueError(
+                        f"PrioritizedReplayBuffer(frame_stack={k}): the first observation of an episode"
+                        f"{'' if key is None else f' (key {key!r})'} has non-zero frames before its newest one. The lazy "
+                        "frame storage rebuilds stacks the way VecFrameStack makes them (zeros before the first frame "
+                        "of an episode); stack frames with VecFrameStack, or use frame_stack=1."
+                    )
+                slot = self._frame_total[begin] % cap
+                self._frames[key][slot, begin] = o[begin][self._newest_slice(key)]
+            self._frame_total[begin] += 1
+        nvalid = np.where(start, 1, self._next_nvalid).astype(np.int16)
+        self._newest[pos] = self._frame_total - 1
+        self._nvalid[pos] = nvalid
+        slot = self._frame_total % cap
+        for key in self._lazy_keys:
+            nxt = self._as_batch(next_obs, key)
+            self._frames[key][slot, envs] = nxt[self._newest_slice(key)]
+            self._last_next[key][:] = nxt
+        self._frame_total += 1
+        self._next_nvalid = np.minimum(nvalid + 1, k).astype(np.int16)
+        self._episode_start = np.asarray(done, dtype=bool).reshape(n).copy()
+
+    def _expire_rows(self) -> np.ndarray:
+        """Rows whose oldest frame has left the frame ring (a prefix in age order per env): mark and return leaves."""
+        limit = self._frame_total - self.frame_capacity
+        if np.all(limit <= 0):
+            return np.zeros(0, dtype=np.int64)
+        envs = np.arange(self.n_envs)
+        start = np.maximum(self._dead_upto, self._n_adds - self.buffer_size)
+        expired = []
+        while True:
+            rows = start % self.buffer_size
+            oldest = self._newest[rows, envs] - self._nvalid[rows, envs] + 1
+            dead = (start < self._n_adds) & (oldest < limit)
+            if not dead.any():
+                break
+            e = np.flatnonzero(dead)
+            expired.append(rows[e] * self.n_envs + e)
+            start[e] += 1
+        self._dead_upto = start
+        return np.concatenate(expired) if expired else np.zeros(0, dtype=np.int64)
+
+    # --- sampling --------------------------------------------------------------------------------------------------
+    def _alive_start(self) -> np.ndarray:
+        """Per env, the add count of the oldest transition that can be sampled."""
+        first = self._n_adds - self.buffer_size
+        if self.optimize_memory_usage and self._full_keys and self.full:
+            first += 1
+        return np.maximum(self._dead_upto, max(first, 0))
+
+    def _leaves_to_storage(self, leaves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return leaves // self.n_envs, leaves % self.n_envs
+
+    def _priority_bonus(self, leaves: np.ndarray) -> np.ndarray | float:
+        """The ``eps`` added to the priority of each leaf (DQfD will give demonstration leaves their own)."""
+        return self.priority_eps
+
+    def _sample_uniform(self, batch_size: int) -> np.ndarray:
+        start = self._alive_start()
+        counts = self._n_adds - start
+        total = int(counts.sum())
+        if total <= 0:
+            raise ValueError("PrioritizedReplayBuffer.sample: the buffer holds no transition that can be sampled yet")
+        if self.n_envs == 1:
+            ages = start[0] + np.random.randint(0, total, size=batch_size)
+            envs = np.zeros(batch_size, dtype=np.int64)
+        else:
+            flat = np.random.randint(0, total, size=batch_size)
+            ends = np.cumsum(counts)
+            envs = np.searchsorted(ends, flat, side="right")
+            ages = start[envs] + flat - (ends[envs] - counts[envs])
+        return (ages % self.buffer_size) * self.n_envs + envs
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        """
+        Sample a batch: proportionally to priority (stratified) or uniformly when ``prioritized=False``.
+
+        :param batch_size: number of transitions
+        :param env: VecNormalize wrapper to normalise observations and rewards, as in SB3
+        :return: the batch with ``weights`` and ``indices`` (leaf ids for :meth:`update_priorities`)
+        """
+        if int(batch_size) < 1:
+            raise ValueError(f"PrioritizedReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
+        weights = None
+        if self.tree is not None:
+            if self._n_adds == 0:
+                raise ValueError("PrioritizedReplayBuffer.sample: the buffer is empty")
+            leaves, p = self.tree.sample(int(batch_size))
+            # w_i = (N P(i))^-beta / max_j (N P(j))^-beta = (p_i / p_min)^-beta
+            weights = np.power(p * (1.0 / self.tree.min()), -self.beta)
+        else:
+            leaves = self._sample_uniform(int(batch_size))
+        self._last_indices = leaves  # update_priorities(samples.indices, ...) trusts these without a range check
+        rows, envs = self._leaves_to_storage(leaves)
+        return self._get_samples_at(rows, envs, env, weights=weights, leaves=leaves)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        """SB3 semantics: rows ``batch_inds``, each with a random env (no importance weights)."""
+        envs = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        rows = np.asarray(batch_inds, dtype=np.int64)
+        return self._get_samples_at(rows, envs, env, weights=None, leaves=rows * self.n_envs + envs)
+
+    def _stacks(self, key: Hashable, rows: np.ndarray, envs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rebuild the obs and next_obs stacks of ``(rows, envs)`` from the frame ring."""
+        k = self.frame_stack
+        offsets = np.arange(-k + 1, 2)  # k frames of obs, then the newest frame of next_obs
+        ids = self._newest[rows, envs][:, None] + offsets
+        window = self._frames[key][ids % self.frame_capacity, envs[:, None]]  # (batch, k + 1, *frame_shape)
+        # Frames before the episode's first frame are zeros (VecFrameStack padding); the same positions of the window
+        # are padding for next_obs, whose stack holds one more episode frame.
+        pad = np.arange(k + 1)[None, :] < (k - self._nvalid[rows, envs])[:, None]
+        if pad.any():
+            window[pad] = 0
+        axis, shape = self._frame_axis[key], self._shapes[key]
+
+        def stack(frames: np.ndarray) -> np.ndarray:
+            if axis != 0:
+                frames = np.moveaxis(frames, 1, 1 + axis)
+            return frames.reshape((len(rows), *shape))
+
+        return stack(window[:, :k]), stack(window[:, 1:])
+
+    def _get_samples_at(
+        self,
+        rows: np.ndarray,
+        envs: np.ndarray,
+        env: VecNormalize | None = None,
+        weights: np.ndarray | None = None,
+        leaves: np.ndarray | None = None,
+    ) -> PrioritizedReplayBufferSamples:
+        obs: dict[Hashable, np.ndarray] = {}
+        next_obs: dict[Hashable, np.ndarray] = {}
+        # A scalar env index is a cheaper gather than an index array.
+        e: np.ndarray | int = envs if self.n_envs > 1 else 0
+        for key in self._full_keys:
+            obs[key] = self._obs[key][rows, e]
+            if self.optimize_memory_usage:
+                next_obs[key] = self._obs[key][(rows + 1) % self.buffer_size, e]
+            else:
+                next_obs[key] = self._next_obs[key][rows, e]
+        for key in self._lazy_keys:
+            obs[key], next_obs[key] = self._stacks(key, rows, envs)
+        # Every array below is a fresh copy (fancy indexing), so the tensors can share its memory.
+        if self._dict_obs:
+            obs_n = self._normalize_obs(obs, env)  # type: ignore[arg-type]
+            next_n = self._normalize_obs(next_obs, env)  # type: ignore[arg-type]
+            obs_t: Any = {key: self.to_torch(value, copy=False) for key, value in obs_n.items()}  # type: ignore[union-attr]
+            next_t: Any = {key: self.to_torch(value, copy=False) for key, value in next_n.items()}  # type: ignore[union-attr]
+        else:
+            obs_t = self.to_torch(self._normalize_obs(obs[None], env), copy=False)  # type: ignore[arg-type]
+            next_t = self.to_torch(self._normalize_obs(next_obs[None], env), copy=False)  # type: ignore[arg-type]
+        dones = self.dones[rows, e]
+        if self.handle_timeout_termination:
+            dones = dones * (1.0 - self.timeouts[rows, e])
+        rewards = self._normalize_reward(self.rewards[rows, e].reshape(-1, 1), env)
+        return PrioritizedReplayBufferSamples(
+            observations=obs_t,
+            actions=self.to_torch(self.actions[rows, e], copy=False),
+            next_observations=next_t,
+            dones=self.to_torch(dones.reshape(-1, 1), copy=False),
+            rewards=self.to_torch(rewards, copy=False),
+            discounts=None,
+            weights=None if weights is None else self.to_torch(weights.astype(np.float32).reshape(-1, 1), copy=False),
+            indices=leaves,
+        )
+
+    # --- priorities ------------------------------------------------------------------------------------------------
+    def update_priorities(self, indices: np.ndarray | th.Tensor, td_errors: np.ndarray | th.Tensor) -> None:
+        """
+        Set the priorities of sampled transitions: ``p = sum_d |td_errors[:, d]| + priority_eps`` (eq. 3.2.6).
+
+        Leaves that stopped being valid since they were sampled (overwritten observation, expired frames) stay at
+        zero. A no-op for ``prioritized=False``.
+
+        :param indices: leaf ids (``samples.indices``), shape ``(batch,)``
+        :param td_errors: TD errors, shape ``(batch,)`` or ``(batch, n_branches)``
+        """
+        if self.tree is None:
+            return
+        if isinstance(indices, th.Tensor):
+            indices = indices.detach().cpu().numpy()
+        if isinstance(td_errors, th.Tensor):
+            td_errors = td_errors.detach().cpu().numpy()
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        err = np.abs(np.asarray(td_errors, dtype=np.float64))
+        if err.ndim == 2:
+            err = err.sum(axis=1)
+        elif err.ndim != 1:
+            raise ValueError(f"update_priorities: td_errors must have shape (batch,) or (batch, n_branches), got {err.shape}")
+        if err.shape[0] != idx.shape[0]:
+            raise ValueError(f"update_priorities: {idx.shape[0]} indices but {err.shape[0]} td_errors")
+        if idx.size == 0:
+            return
+        priorities = err + self._priority_bonus(idx)
+        highest = float(priorities.max())
+        if not np.isfinite(highest):  # NaN or inf anywhere shows up in the max
+            raise ValueError("update_priorities: td_errors contain NaN or infinite values")
+        if indices is not self._last_indices and (idx.min() < 0 or idx.max() >= self.tree.capacity):
+            raise ValueError(
+                f"update_priorities: indices must be leaf ids in [0, {self.tree.capacity}), got {idx.min()}..{idx.max()}"
+            )
+        self.max_priority = max(self.max_priority, highest)
+        self.tree.update(idx, priorities**self.alpha if self.alpha != 1.0 else priorities, keep_zeros=True)
+
+    def priorities(self) -> np.ndarray:
+        """Current priorities ``p_i`` (not raised to ``alpha``) per leaf; 0 for empty or invalid entries."""
+        if self.tree is None:
+            raise ValueError("priorities() needs prioritized=True")
+        leaves = self.tree.leaves
+        if self.alpha == 0:
+            return (leaves > 0).astype(np.float64)
+        return leaves ** (1.0 / self.alpha)
+
+    def anneal_beta(self, progress: float) -> float:
+        """
+        Move ``beta`` linearly from its initial value (``progress=0``) to ``final_beta`` (``progress=1``).
+
+        :param progress: fraction of training done, clipped to ``[0, 1]``
+        :return: the new ``beta``
+        """
+        progress = min(max(float(progress), 0.0), 1.0)
+        self.beta = self.initial_beta + (self.final_beta - self.initial_beta) * progress
+        return self.beta
+
+    def reset(self) -> None:
+        super().reset()
+        self._n_adds = 0
+        self.max_priority = 1.0
+        self._frame_total[:] = 0
+        self._next_nvalid[:] = 0
+        self._episode_start[:] = True
+        self._dead_upto[:] = 0
+        if self.tree is not None:
+            self.tree = SumTree(self.tree.capacity, fanout=self.tree.fanout, top_size=self.tree.top_size)

@@ -1,0 +1,272 @@
+"""``python -m sb3_branching {train,enjoy,report}`` and the rl-zoo3 hyperparameter files."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import inspect
+import os
+
+import gymnasium as gym
+import pytest
+import yaml
+
+import sb3_branching  # noqa: F401
+from sb3_branching import cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HYPERPARAMS = {algo: os.path.join(ROOT, "hyperparams", f"{algo}.yml") for algo in ("bppo", "ppo", "bdq")}
+STATUS = cli.register_algorithms()
+TOY = "sb3_branching/HybridTarget-v0"
+DOOM = "sb3_branching/DoomNavigateDense-v0"
+# keys the zoo consumes itself (everything else goes to the algorithm's constructor)
+ZOO_KEYS = {"n_timesteps", "n_envs", "env_wrapper", "frame_stack", "monitor_kwargs", "callback", "normalize", "env_kwargs"}
+
+
+def _vizdoom_available() -> bool:
+    try:
+        import vizdoom  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _entries() -> list[tuple[str, str]]:
+    out = []
+    for algo, path in HYPERPARAMS.items():
+        with open(path) as fh:
+            for key in yaml.safe_load(fh):
+                out.append((algo, key))
+    return out
+
+
+def _run(args: list[str]) -> object:
+    return cli.main(args)
+
+
+# --- hyperparameter files -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", sorted(HYPERPARAMS))
+def test_yaml_files_parse(algo: str) -> None:
+    with open(HYPERPARAMS[algo]) as fh:
+        table = yaml.safe_load(fh)
+    assert TOY in table and DOOM in table and "sb3_branching/MineRLNavigateDense-v0" in table
+    for key, entry in table.items():
+        env_id = key.split(":")[0]
+        assert env_id in gym.envs.registry, key
+        assert "n_timesteps" in entry and "policy" in entry, key
+        if ":reduced" in key or key.endswith("-reduced"):
+            assert any("ReduceActionDims" in str(w) for w in entry["env_wrapper"]), key
+        if ":demo" in key:
+            assert cli._find_demo_callbacks(dict(entry)), key
+
+
+@pytest.mark.parametrize(("algo", "key"), _entries())
+def test_entry_arguments_are_valid(algo: str, key: str) -> None:
+    """Every entry's constructor keywords exist (MineRL entries cannot build here: no Minecraft)."""
+    if algo not in STATUS and algo != "ppo":
+        pytest.skip(f"{algo} not registered")
+    if STATUS.get(algo, "ok") != "ok":
+        pytest.skip(STATUS[algo])
+    import rl_zoo3
+
+    env_id, _, variant = key.partition(":")
+    _, entry = cli.resolve_hyperparams(HYPERPARAMS[algo], env_id, variant or None)
+    cls = rl_zoo3.ALGOS[algo]
+    accepted = set()
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            accepted |= set(inspect.signature(klass.__init__).parameters)
+    unknown = set(entry) - ZOO_KEYS - accepted
+    assert not unknown, f"{key}: {unknown} are not {cls.__name__} arguments"
+    for name in ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs"):
+        if isinstance(entry.get(name), str):
+            assert isinstance(eval(entry[name]), dict)
+
+
+def _buildable() -> list[tuple[str, str]]:
+    keys = []
+    for algo, key in _entries():
+        if "MineRL" in key or ":demo" in key:
+            continue
+        if "Doom" in key and (not _vizdoom_available() or key.split(":")[0] != DOOM):
+            continue  # one Doom task per algorithm is enough (they share the spaces)
+        keys.append((algo, key))
+    return keys
+
+
+@pytest.mark.parametrize(("algo", "key"), _buildable())
+def test_entry_builds_its_model(algo: str, key: str, tmp_path) -> None:
+    if STATUS.get(algo, "ok") != "ok":
+        pytest.skip(STATUS[algo])
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    env_id, _, variant = key.partition(":")
+    _, entry = cli.resolve_hyperparams(HYPERPARAMS[algo], env_id, variant or None)
+    if "buffer_size" in entry:
+        entry["buffer_size"] = 1000  # the structure is what is tested, not the memory
+    conf = tmp_path / "conf.yml"
+    conf.write_text(yaml.safe_dump({env_id: entry}))
+    manager = ExperimentManager(
+        argparse.Namespace(), algo, env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(conf), seed=0, verbose=0
+    )
+    model, _ = manager.setup_experiment()
+    try:
+        assert model.get_env().num_envs == entry.get("n_envs", 1)
+        if "frame_stack" in entry and "pov" in getattr(model.observation_space, "spaces", {}):
+            assert model.observation_space["pov"].shape[0] == 3 * entry["frame_stack"]
+    finally:
+        model.get_env().close()
+
+
+# --- smoke runs -----------------------------------------------------------------------------------------------------
+def test_train_enjoy_report_toy(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    for seed in (1, 2):
+        _run(["train", "--algo", "bppo", "--env", TOY, "-n", "256", "--seed", str(seed), "--eval-freq", "128",
+              "--eval-episodes", "2", "-f", "logs", "-params", "n_steps:64", "--verbose", "0"])  # fmt: skip
+    runs = sorted(glob.glob("logs/bppo/sb3_branching-HybridTarget-v0_*"))
+    assert [os.path.basename(r) for r in runs] == ["sb3_branching-HybridTarget-v0_1", "sb3_branching-HybridTarget-v0_2"]
+    assert os.path.isfile(os.path.join(runs[0], "sb3_branching-HybridTarget-v0.zip"))
+    assert os.path.isfile(os.path.join(runs[0], "evaluations.npz"))
+    log_dir = _run(["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "-n", "40", "--exp-id", "1"])
+    assert log_dir == os.path.join(runs[0], "tests", "HybridTarget-v0")
+    _run(["train", "--algo", "ppo", "--env", TOY, "-n", "128", "--seed", "3", "--eval-freq", "-1", "-f", "logs",
+          "-params", "n_steps:64", "--verbose", "0"])  # fmt: skip
+    result = _run(["report", "logs", "--out", "report", "--smooth", "5"])
+    assert {r.model for r in result["runs"]} == {"BPPO", "PPO"}
+    md = (tmp_path / "report" / "summary.md").read_text()
+    assert "| BPPO |" in md and "±" in md and "test episodes (HybridTarget-v0)" in md
+    assert (tmp_path / "report" / "training_sb3_branching-HybridTarget-v0.png").stat().st_size > 10_000
+    assert (tmp_path / "report" / "test_sb3_branching-HybridTarget-v0.png").is_file()
+
+
+@pytest.mark.skipif(not _vizdoom_available(), reason="needs vizdoom")
+def test_train_enjoy_doom_reduced(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    _run(["train", "--algo", "bppo", "--env", DOOM, "--variant", "reduced", "-n", "32", "--seed", "0", "--eval-freq", "-1",
+          "-f", "logs", "-params", "n_steps:32", "batch_size:32", "n_epochs:1", "--verbose", "0"])  # fmt: skip
+    run = "logs/bppo/sb3_branching-DoomNavigateDense-v0_1"
+    config = (tmp_path / run / "sb3_branching-DoomNavigateDense-v0" / "config.yml").read_text()
+    assert "ReduceActionDims" in config
+    log_dir = _run(["enjoy", "--algo", "bppo", "--env", DOOM, "-f", "logs", "-n", "530", "--env-kwargs", "dense:False",
+                    "--verbose", "0"])  # fmt: skip
+    assert log_dir.endswith(os.path.join("tests", "DoomNavigateDense-v0-dense=False"))
+    from sb3_branching.common.evaluation import load_episodes
+
+    episodes = load_episodes(log_dir)
+    assert len(episodes) == 1 and "is_success" in episodes.columns  # monitor_kwargs of the training config
+
+
+def test_rl_zoo3_train_with_branching_policy(tmp_path, monkeypatch) -> None:
+    """Plain rl-zoo3: ``python -m rl_zoo3.train --algo ppo --gym-packages sb3_branching -conf hyperparams/ppo.yml``."""
+    import sys
+
+    import rl_zoo3.train
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["train.py", "--algo", "ppo", "--env", TOY, "--gym-packages", "sb3_branching", "-conf",
+                                      HYPERPARAMS["ppo"], "-n", "64", "--eval-freq", "-1", "-params", "n_steps:32",
+                                      "--verbose", "0"])  # fmt: skip
+    rl_zoo3.train.train()
+    assert glob.glob("logs/ppo/sb3_branching-HybridTarget-v0_1/*.zip")
+
+
+def test_optimize_bppo(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    _run(["train", "--algo", "bppo", "--env", TOY, "-n", "128", "-optimize", "--n-trials", "1", "--n-evaluations", "1",
+          "--eval-episodes", "1", "--n-startup-trials", "1", "--verbose", "0", "--no-optim-plots"])  # fmt: skip
+    assert glob.glob("logs/bppo/report_sb3_branching-HybridTarget-v0_1-trials-128-tpe-median_*.csv")
+
+
+# --- errors ---------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--algo", "bppo", "--env", "sb3_branching/DoomAttack-v0", "--variant", "demo"], "DoomAttack-v0:demo'"),
+        (["train", "--algo", "bppo", "--env", "CartPole-v1"], "no hyperparameter entry 'CartPole-v1'"),
+        (["train", "--algo", "bppo", "--env", "sb3_branching/Nope-v0"], "--env sb3_branching/Nope-v0"),
+        (["train", "--algo", "nope", "--env", TOY], "--algo nope"),
+        (["train", "--algo", "bppo", "--env", TOY, "--demos", "/nonexistent/dir"], "--demos /nonexistent/dir"),
+        (["train", "--algo", "bppo", "--env", TOY, "-conf", "missing.yml"], "-conf missing.yml"),
+        (["train", "--algo", "bppo", "--env", TOY, "--variant", ""], "--variant"),
+        (["train", "--algo", "bppo", "--env", TOY, "--bogus-flag", "1"], "--bogus-flag"),
+        (["enjoy", "--algo", "bppo", "--env", TOY, "--bogus-flag"], "--bogus-flag"),
+        (["report", "--out", "x"], "RUN_DIR"),
+        (["report", "does-not-exist"], "does-not-exist does not exist"),
+        (["report", "runs", "--window", "0"], "--window"),
+        (["frobnicate"], "unknown command 'frobnicate'"),
+    ],
+)
+def test_bad_flags(args: list[str], message: str, tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as info:
+        _run(args)
+    assert info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_demos_need_a_demo_entry(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data").mkdir()
+    with pytest.raises(SystemExit):
+        _run(["train", "--algo", "bppo", "--env", "sb3_branching/DoomAttack-v0", "--demos", "data"])
+    assert "no hyperparameter entry 'sb3_branching/DoomAttack-v0:demo'" in capsys.readouterr().err
+    conf = tmp_path / "c.yml"
+    entry = {"n_timesteps": 10, "policy": "MlpPolicy"}
+    conf.write_text(yaml.safe_dump({TOY: entry, f"{TOY}:x": entry}))
+    with pytest.raises(SystemExit):
+        _run(["train", "--algo", "bppo", "--env", TOY, "-conf", str(conf), "--variant", "x", "--demos", "data"])
+    assert "has no LearnFromDemonstrations callback" in capsys.readouterr().err
+
+
+def test_resolve_puts_demos_into_the_callback(tmp_path) -> None:
+    key, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo", demos=str(tmp_path))
+    assert key == f"{DOOM}:demo"
+    (kwargs,) = cli._find_demo_callbacks(entry)
+    assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] > 0 and kwargs["every_episodes"] == 2
+    # the file itself is not modified, and the plain entry has no callback
+    _, plain = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM)
+    assert "callback" not in plain
+
+
+def test_demonstration_callback_without_dataset(monkeypatch) -> None:
+    monkeypatch.delenv("MINERL_DATA_ROOT", raising=False)
+    callback = cli.LearnFromDemonstrations(env_name="X")
+    with pytest.raises(cli.CLIError, match="--demos DIR"):
+        callback._dataset()
+    with pytest.raises(ValueError, match="every_episodes"):
+        cli.LearnFromDemonstrations(every_episodes=-1)
+
+
+def test_help(capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        _run(["train", "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "--demos DIR" in out and "--eval-freq" in out
+
+
+@pytest.mark.skipif(not _vizdoom_available(), reason="needs vizdoom")
+def test_train_with_demos_doom(tmp_path, monkeypatch) -> None:
+    """BPPO_DEMO through --demos: a recorded expert episode, pretraining, InterleavedBC wired in."""
+    pytest.importorskip("av")
+    pytest.importorskip("sb3_branching.ppo.callbacks")
+    from sb3_branching import BPPO, HybridActionWrapper
+    from sb3_branching.common.demonstrations import record_demonstrations
+    from sb3_branching.envs.vizdoom import DoomNavigateExpert
+
+    if not hasattr(BPPO, "pretrain"):
+        pytest.skip("BPPO.pretrain not there yet")
+    monkeypatch.chdir(tmp_path)
+    env = HybridActionWrapper(gym.make(DOOM))
+    record_demonstrations(env, DoomNavigateExpert(seed=0), 1, "data", "DoomNavigateDense-v0", seed=0)
+    env.close()
+    _, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo")
+    entry.update(n_steps=32, batch_size=32, n_epochs=1)
+    (kwargs,) = cli._find_demo_callbacks(entry)
+    kwargs.update(pretrain_steps=5, batch_size=8, gradient_steps=2)
+    (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
+    _run(["train", "--algo", "bppo", "--env", DOOM, "-conf", "demo.yml", "--demos", "data", "-n", "32", "--eval-freq", "-1",
+          "--verbose", "0"])  # fmt: skip
+    config = (tmp_path / "logs/bppo/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml")
+    assert str(tmp_path / "data") in config.read_text()
