@@ -439,3 +439,28 @@ def test_reduce_action_dims(env_id: str) -> None:
             assert np.isfinite(reward)
     finally:
         env.close()
+
+
+@requires_vizdoom
+@pytest.mark.parametrize("reduced", [False, True])
+def test_discretize_actions_for_bdq(reduced: bool) -> None:
+    from sb3_branching import BDQ, DiscretizeActions
+    from sb3_branching.envs import ReduceActionDims
+
+    base = gym.make("sb3_branching/DoomNavigateDense-v0")
+    hybrid = HybridActionWrapper(ReduceActionDims(base) if reduced else base)
+    env = DiscretizeActions(hybrid, bins=[-10.0, 0.0, 10.0])  # the thesis' 3-point camera variant
+    try:
+        n_disc = 6 if reduced else 8
+        assert list(env.action_space.nvec) == list(hybrid.action_space.nvec) + [3, 3]
+        # decoded turn values are exactly the grid points, in degrees per step
+        flat = env.decode(np.array([0] * n_disc + [0, 2]))
+        assert flat[-2:].tolist() == [-10.0, 10.0]
+        model = BDQ("MultiInputPolicy", env, buffer_size=200, learning_starts=20, batch_size=8, train_freq=4)
+        model.learn(40)
+        obs, _ = env.reset(seed=0)
+        action, _ = model.predict(obs, deterministic=True)
+        assert env.action_space.contains(action)
+        env.step(action)
+    finally:
+        env.close()

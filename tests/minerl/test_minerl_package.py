@@ -24,7 +24,7 @@ from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.env_checker import check_env as sb3_check_env  # noqa: E402
 
 from sb3_branching import BranchingPolicy, HybridActionWrapper  # noqa: E402
-from sb3_branching.common.wrappers import RestartOnCrash  # noqa: E402
+from sb3_branching.common.wrappers import DiscretizeActions, RestartOnCrash  # noqa: E402
 from sb3_branching.envs import MineRLAdapter, ReduceActionDims, make_minerl  # noqa: E402
 from sb3_branching.envs.minerl import ACTION_KEYS, MINERL_ENV_IDS, MineRLEnvError  # noqa: E402
 
@@ -223,3 +223,19 @@ def test_importing_the_package_does_not_import_minerl():
     # (stable-baselines3 itself imports old gym when it is installed, for its compatibility shim: only minerl matters)
     code = "import sys, sb3_branching; assert not [m for m in sys.modules if m.split('.')[0] == 'minerl']"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("reduced", [False, True])
+def test_discretized_actions_accepted_by_minerl(spy, reduced):
+    """BDQ's view (thesis 4.3: 36-point camera grid over [-180, 180]) decodes to valid MineRL actions."""
+    env = MineRLAdapter(spy)
+    hybrid = HybridActionWrapper(ReduceActionDims(env) if reduced else env)
+    disc = DiscretizeActions(hybrid, bins=36)
+    assert list(disc.action_space.nvec[-2:]) == [36, 36]
+    disc.reset(seed=0)
+    disc.action_space.seed(0)
+    for _ in range(50):
+        disc.step(disc.action_space.sample())
+    cameras = np.stack([a["camera"] for a in spy.actions])
+    grid = np.linspace(-180.0, 180.0, 36)
+    assert np.all(np.isclose(cameras[..., None], grid).any(-1))  # every camera value is a grid point
