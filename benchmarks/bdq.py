@@ -32,7 +32,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_branching.bdq import BDQ
 from sb3_branching.common.buffers import PrioritizedReplayBuffer
-from sb3_branching.common.torch_layers import MlpTrunk
+from sb3_branching.common.torch_layers import MlpTrunk, ThesisCNN
 
 
 def best_of(fn: Callable[[], None], n: int, repeats: int) -> float:
@@ -91,6 +91,48 @@ def bench_gradient_steps(quick: bool) -> None:
             print(
                 f"    {name:24s} {rate:8.0f} steps/s   ratio vs DQN {rate / ref:5.2f}   (online parameters: {n_params[name]})"
             )
+
+
+class _PixelEnv(gym.Env):
+    """64x64x3 observations and a Discrete(4) action: the thesis trunk on a one-branch task DQN can run too."""
+
+    observation_space = spaces.Box(0, 255, (64, 64, 3), dtype=np.uint8)
+    action_space = spaces.Discrete(4)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), float(action == 0), False, self.np_random.random() < 0.02, {}
+
+
+def bench_gradient_steps_pixels(quick: bool) -> None:
+    print("\n(a') gradient steps/s, 64x64x3 pixels (thesis CNN trunk, 3136 features), Discrete(4), batch 32")
+    print("    DQN: ThesisCNN -> 256 -> 4; BDQ: ThesisCNN, then V and A streams 3136 -> 128 -> out side by side (256 units)")
+    steps, repeats = (30, 3) if quick else (60, 5)
+    env = _PixelEnv()
+    common = dict(learning_starts=10**9, buffer_size=5000, batch_size=32, seed=0, device="cpu")
+    models = {
+        "DQN (uniform)": DQN(
+            "CnnPolicy", env, policy_kwargs=dict(features_extractor_class=ThesisCNN, net_arch=[256]), **common
+        ),
+        "BDQ (PER)": BDQ("CnnPolicy", env, policy_kwargs=dict(net_arch=[128]), **common),
+        "BDQ (uniform)": BDQ("CnnPolicy", env, policy_kwargs=dict(net_arch=[128]), prioritized_replay=False, **common),
+        # SB3's DQN has no double-Q: this one does the same number of network passes per step
+        "BDQ (PER, no double Q)": BDQ("CnnPolicy", env, policy_kwargs=dict(net_arch=[128]), double_q=False, **common),
+    }
+    for model in models.values():
+        model.learn(2000)
+    times = interleaved(
+        {name: (lambda m=m: m.train(gradient_steps=steps, batch_size=32)) for name, m in models.items()}, 1, repeats
+    )
+    ref = steps / times["DQN (uniform)"]
+    for name, t in times.items():
+        n_params = sum(p.numel() for p in models[name].policy.parameters()) // 2
+        print(
+            f"    {name:24s} {steps / t:8.1f} steps/s   ratio vs DQN {steps / t / ref:5.2f}   (online parameters: {n_params})"
+        )
 
 
 # --- (b) prioritized sample + update vs uniform sample ---------------------------------------------------------------
@@ -237,6 +279,7 @@ def main() -> None:
     print(f"torch {th.__version__}, numpy {np.__version__}, threads {th.get_num_threads()}")
     if args.only in (None, "a"):
         bench_gradient_steps(args.quick)
+        bench_gradient_steps_pixels(args.quick)
     if args.only in (None, "b"):
         bench_sampling(args.quick)
     if args.only in (None, "c"):
