@@ -155,7 +155,6 @@ class ActionCodec:
             names = order
         ordered = [leaves[n] for n in names]
         self.leaves = [leaf for leaf in ordered if leaf.discrete] + [leaf for leaf in ordered if not leaf.discrete]
-        self._by_name = {leaf.name: leaf for leaf in self.leaves}
         pos = 0
         for leaf in self.leaves:
             leaf.index = slice(pos, pos + leaf.size)
@@ -728,7 +727,8 @@ class DiscretizeActions(gym.ActionWrapper):
                 )
             flat = a.reshape(a.shape[: a.ndim - len(shape)] + (-1,))
         out = np.empty(flat.shape, dtype=np.int64)
-        out[..., : self.n_discrete] = np.clip(np.rint(flat[..., : self.n_discrete]), 0, self._nvec[: self.n_discrete] - 1)
+        if self.n_discrete:  # only a HybridBox has discrete coordinates
+            out[..., : self.n_discrete] = self._inner_box.discrete_part(flat)
         for i, values in enumerate(self.bin_values):
             c = flat[..., self.n_discrete + i]
             out[..., self.n_discrete + i] = np.abs(c[..., None] - values.astype(np.float64)).argmin(axis=-1)
