@@ -5,8 +5,9 @@
 #
 # MineRL entries: the thesis' values (4.3.1 BDQ): 4 stacked frames, batch 32, gamma 0.99, lr 2.5e-4, prioritized
 # replay eps 1e-4, epsilon annealed over 1e6 steps (to 0.1), buffer 1e6 (lazy frame storage: frame_stack=4).
-# BDQ_DEMO (4.3.2, DQfD): pretraining 50,000 steps; the DQfD loss weights (l1 = 0, l2 = 1, l3 = 1e-5, eps_demo 0.01,
-# eps_agent 1e-4) are to be added as BDQ keyword arguments once BDQ exposes them (see the report of issue 6).
+# BDQ_DEMO (4.3.2, DQfD): pretraining 50,000 steps (the LearnFromDemonstrations callback stores the demonstrations in
+# the replay buffer and pretrains); DQfD loss weights as BDQ keyword arguments: lambda_n (l1) = 0, lambda_margin
+# (l2) = 1, l2_coef (l3) = 1e-5, margin 0.8, n_step 10, demo_priority_eps 0.01, agent_priority_eps 1e-4.
 # Doom and toy entries: UNTUNED starting points.
 
 sb3_branching/HybridTarget-v0:
@@ -57,6 +58,14 @@ sb3_branching/DoomNavigateDense-v0: &doom
 
 "sb3_branching/DoomNavigateDense-v0:demo":
   <<: *doom
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: &doom-demo
     - sb3_branching.cli.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
@@ -67,6 +76,14 @@ sb3_branching/DoomNavigateDense-v0: &doom
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
   <<: *doom-reduced
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: *doom-demo
 
 sb3_branching/DoomNavigate-v0:
@@ -107,6 +124,14 @@ sb3_branching/MineRLNavigateDense-v0: &minerl
 
 "sb3_branching/MineRLNavigateDense-v0:demo":
   <<: *minerl
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: &minerl-demo-navigate
     - sb3_branching.cli.LearnFromDemonstrations:
         data_dir: null
@@ -117,6 +142,14 @@ sb3_branching/MineRLNavigateDense-v0: &minerl
 
 "sb3_branching/MineRLNavigateDense-v0:demo-reduced":
   <<: *minerl-reduced
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: *minerl-demo-navigate
 
 sb3_branching/MineRLNavigate-v0:
@@ -130,6 +163,14 @@ sb3_branching/MineRLTreechop-v0: &treechop
 
 "sb3_branching/MineRLTreechop-v0:demo":
   <<: *treechop
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: &minerl-demo-treechop
     - sb3_branching.cli.LearnFromDemonstrations:
         data_dir: null
@@ -140,4 +181,12 @@ sb3_branching/MineRLTreechop-v0: &treechop
 
 "sb3_branching/MineRLTreechop-v0:demo-reduced":
   <<: *minerl-reduced
+  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  n_step: 10
+  lambda_n: 0.0
+  lambda_margin: 1.0
+  l2_coef: !!float 1e-5
+  margin: 0.8
+  demo_priority_eps: 0.01
+  agent_priority_eps: !!float 1e-4
   callback: *minerl-demo-treechop

@@ -224,9 +224,11 @@ class LearnFromDemonstrations(BaseCallback):
     The thesis' demonstration variants as an rl-zoo3 ``callback`` entry: at the start of training, loads a
     MineRL-format dataset (:func:`~sb3_branching.common.demonstrations.load_demonstrations`, actions encoded
     through the training env's wrappers), calls ``model.pretrain(demos, gradient_steps=pretrain_steps,
-    batch_size=batch_size)`` (BPPO: behaviour cloning, thesis 4.2.3; BDQ: DQfD pretraining), then, when
-    ``every_episodes > 0``, runs ``InterleavedBC(demos, every_episodes, gradient_steps, batch_size)`` (thesis: c=2,
-    m=500) during training.
+    batch_size=batch_size)`` (BPPO: behaviour cloning, thesis 4.2.3), then, when ``every_episodes > 0``, runs
+    ``InterleavedBC(demos, every_episodes, gradient_steps, batch_size)`` (thesis: c=2, m=500) during training. BDQ
+    (DQfD, thesis 4.3.2): the demonstrations go into the replay buffer for good (``model.set_demonstrations``), then
+    ``model.pretrain(gradient_steps=pretrain_steps, batch_size=batch_size)``; ``every_episodes`` must be 0. The DQfD
+    loss weights are BDQ keyword arguments of the entry (``lambda_margin``, ``l2_coef``, ...).
 
     .. code-block:: yaml
 
@@ -295,6 +297,17 @@ class LearnFromDemonstrations(BaseCallback):
         self.demonstrations = load_demonstrations(data_dir, env_name, env=self.training_env, **self.load_kwargs)
         if self.verbose:
             print(f"{_DEMO_CALLBACK}: {len(self.demonstrations)} transitions from {os.path.join(data_dir, env_name)}")
+        if callable(getattr(self.model, "set_demonstrations", None)):
+            # BDQ (DQfD): the demonstrations stay in the replay buffer for the whole training; no interleaved BC
+            if self.every_episodes > 0 and self.gradient_steps > 0:
+                raise CLIError(
+                    f"{_DEMO_CALLBACK}: {type(self.model).__name__} keeps the demonstrations in its replay buffer "
+                    "(DQfD); interleaved behaviour cloning is for actor-critic models: set every_episodes: 0"
+                )
+            self.model.set_demonstrations(self.demonstrations)
+            if self.pretrain_steps > 0:
+                self.model.pretrain(gradient_steps=self.pretrain_steps, batch_size=self.batch_size)
+            return
         if self.pretrain_steps > 0:
             if not callable(getattr(self.model, "pretrain", None)):
                 raise NotImplementedError(

@@ -270,3 +270,38 @@ def test_train_with_demos_doom(tmp_path, monkeypatch) -> None:
           "--verbose", "0"])  # fmt: skip
     config = (tmp_path / "logs/bppo/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml")
     assert str(tmp_path / "data") in config.read_text()
+
+
+@pytest.mark.skipif(not _vizdoom_available(), reason="needs vizdoom")
+def test_train_bdq_with_demos_doom(tmp_path, monkeypatch) -> None:
+    """BDQ_DEMO through --demos: a recorded expert episode in the replay buffer, DQfD pretraining, then learning."""
+    pytest.importorskip("av")
+    from sb3_branching import HybridActionWrapper
+    from sb3_branching.bdq import BDQ
+    from sb3_branching.common.demonstrations import record_demonstrations
+    from sb3_branching.envs.vizdoom import DoomNavigateExpert
+
+    monkeypatch.chdir(tmp_path)
+    env = HybridActionWrapper(gym.make(DOOM))
+    record_demonstrations(env, DoomNavigateExpert(seed=0), 1, "data", "DoomNavigateDense-v0", seed=0)
+    env.close()
+    _, entry = cli.resolve_hyperparams(HYPERPARAMS["bdq"], DOOM, "demo")
+    entry.update(buffer_size=64, learning_starts=16, batch_size=8, train_freq=16, frame_stack=2,
+                 replay_buffer_kwargs="dict(frame_stack=2)")  # fmt: skip
+    (kwargs,) = cli._find_demo_callbacks(entry)
+    kwargs.update(pretrain_steps=3, batch_size=8)
+    (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
+    seen = {}
+    pretrain = BDQ.pretrain
+
+    def spy(self, *args, **kw):
+        seen["demos"] = self.replay_buffer.n_demonstrations
+        seen["margin"] = self.lambda_margin
+        return pretrain(self, *args, **kw)
+
+    monkeypatch.setattr(BDQ, "pretrain", spy)
+    _run(["train", "--algo", "bdq", "--env", DOOM, "-conf", "demo.yml", "--demos", "data", "-n", "32", "--eval-freq", "-1",
+          "--verbose", "0"])  # fmt: skip
+    assert seen["demos"] > 0 and seen["margin"] == 1.0
+    config = tmp_path / "logs/bdq/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml"
+    assert str(tmp_path / "data") in config.read_text()

@@ -8,12 +8,19 @@ from typing import Any, ClassVar, NamedTuple, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
-from torch.nn import functional as F
+from stable_baselines3.common.utils import (
+    LinearSchedule,
+    configure_logger,
+    get_parameters_by_name,
+    polyak_update,
+    update_learning_rate,
+)
 
+from sb3_branching.bdq.dqfd import branch_td_loss, large_margin_loss
 from sb3_branching.bdq.policies import (
     BranchingQNetwork,
     BranchingQPolicy,
@@ -23,6 +30,7 @@ from sb3_branching.bdq.policies import (
     branch_layout,
 )
 from sb3_branching.common.buffers import PrioritizedReplayBuffer
+from sb3_branching.common.demonstrations import Demonstrations
 
 __all__ = ["BDQ", "TD_TARGETS", "BDQLoss", "branch_td_targets"]
 
@@ -64,6 +72,35 @@ def branch_td_targets(
     return th.addcmul(rewards, (1.0 - dones) * discounts, bootstrap).expand(-1, next_q.shape[1])
 
 
+def _check_dqfd_arguments(
+    demonstrations: Any, n_step: int, lambda_n: float, lambda_margin: float, l2_coef: float | None, margin: float
+) -> None:
+    if isinstance(n_step, bool) or int(n_step) != n_step or n_step < 1:
+        raise ValueError(f"n_step must be an int >= 1, got {n_step!r}")
+    for name, value in (("lambda_n", lambda_n), ("lambda_margin", lambda_margin), ("margin", margin)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    if l2_coef is not None and not (np.isfinite(l2_coef) and l2_coef >= 0):
+        raise ValueError(f"l2_coef must be a finite number >= 0 (or None), got {l2_coef}")
+    if demonstrations is not None and not isinstance(demonstrations, Demonstrations):
+        raise TypeError(f"demonstrations must be a Demonstrations, got {type(demonstrations).__name__}")
+
+
+def _buffer_kwargs(buffer_class: type[ReplayBuffer], kwargs: dict[str, Any], wanted: dict[str, Any], dqfd: bool) -> None:
+    """Put BDQ's buffer arguments into ``kwargs`` (a PrioritizedReplayBuffer), refusing contradicting ones."""
+    if not issubclass(buffer_class, PrioritizedReplayBuffer):
+        if dqfd:
+            raise ValueError(
+                "Demonstrations (DQfD) and the n-step loss need a PrioritizedReplayBuffer replay_buffer_class, "
+                f"got {buffer_class.__name__}"
+            )
+        return
+    for name, value in wanted.items():
+        given = kwargs.setdefault(name, value)
+        if given != value:
+            raise ValueError(f"replay_buffer_kwargs[{name!r}]={given!r} contradicts the BDQ argument {value!r}")
+
+
 class BDQLoss(NamedTuple):
     """
     One gradient step's loss and what it was made of.
@@ -73,12 +110,15 @@ class BDQLoss(NamedTuple):
     :param q_taken: ``(batch, n_branches)`` ``Q_d(s, a_d)`` (detached), for logging
     :param q_values: ``(batch, n_branches, max_actions)`` online Q-values of the observations (with gradient), for
         extra losses (e.g. DQfD's large-margin loss)
+    :param terms: the DQfD loss terms (detached batch means: ``td_loss``, ``n_step_loss``, ``margin_loss`` over the
+        demonstration samples, ``demo_fraction``), ``None`` for the plain BDQ loss
     """
 
     loss: th.Tensor
     td_errors: th.Tensor
     q_taken: th.Tensor
     q_values: th.Tensor
+    terms: dict[str, th.Tensor] | None = None
 
 
 class BDQ(OffPolicyAlgorithm):
@@ -101,6 +141,32 @@ class BDQ(OffPolicyAlgorithm):
     * Exploration: per-branch epsilon-greedy (each branch independently takes a uniformly random action with
       probability epsilon), epsilon annealed linearly as in SB3's DQN. ``predict(deterministic=True)`` is greedy in
       every branch.
+
+    **Demonstrations (DQfD, thesis 3.3, 4.3.2; Hester et al. 2018)**: with ``demonstrations`` (or after
+    :meth:`set_demonstrations` / :meth:`pretrain` with demonstrations) the demonstration transitions live permanently
+    in the prioritized replay buffer, outside the agent's ring (agent data never overwrites them, and they are not
+    written into the model zip: pass them again to ``BDQ.load(..., demonstrations=demos)``, or use
+    ``save_replay_buffer``, which keeps them). :meth:`pretrain` trains on demonstrations only, then ``learn()`` samples
+    mixed batches. The loss (eq. 3.3.2) is, per sample and averaged over the batch with the importance weights,
+
+        ``J = J_DQ + lambda_n J_n + lambda_margin J_E`` (plus ``l2_coef * 1/2 ||theta||^2``, ``lambda_3``)
+
+    where each term is averaged over the branches like the TD loss: ``J_DQ`` the 1-step double-Q loss (eq. 3.2.5),
+    ``J_n`` the same with n-step returns (``n_step``, within episodes, for demonstration and agent data alike;
+    computed only when ``lambda_n > 0``), ``J_E`` the large-margin loss (eq. 3.3.1, ``margin``) on demonstration
+    samples only (0 for agent samples). The L2 term's gradient ``l2_coef * theta`` is added to the gradient of
+    every online parameter after the shared-trunk rescaling and before clipping (coupled weight decay). Priorities:
+    ``sum_d |delta_d| + eps`` (1-step TD errors) with ``eps = demo_priority_eps`` (``eps_d``) for demonstrations and
+    ``agent_priority_eps`` (``eps_a``) for agent data. Thesis values (4.3.2): ``lambda_1 = lambda_n = 0``,
+    ``lambda_2 = lambda_margin = 1``, ``lambda_3 = l2_coef = 1e-5``, ``eps_d = 0.01``, ``eps_a = 1e-4``, 50,000
+    pretraining steps; DQfD's ``n = 10`` and margin 0.8::
+
+        demos = load_demonstrations("data/", "MineRLNavigateDense-v0", env=env)  # env ends with DiscretizeActions
+        model = BDQ("MultiInputPolicy", env, demonstrations=demos)
+        model.pretrain(gradient_steps=50_000).learn(1_000_000)
+
+    Demonstration observations are the env's own (single frames, channel-last): the buffer transposes and stacks
+    them to the model's observation space (``VecTransposeImage``, ``VecFrameStack``).
 
     Thesis hyperparameters (4.3.1): batch 32, gamma 0.99, lr 2.5e-4 (the default here), PER eps 1e-4 (the buffer's
     default), epsilon 1 -> 0.1 over 1e6 steps (``exploration_final_eps=0.1``,
@@ -133,6 +199,17 @@ class BDQ(OffPolicyAlgorithm):
     :param exploration_initial_eps: initial epsilon
     :param exploration_final_eps: final epsilon
     :param max_grad_norm: gradient clipping norm
+    :param demonstrations: demonstration transitions (DQfD), actions in this model's encoding (MultiDiscrete
+        indices: ``load_demonstrations(..., env=env)`` with the env's ``DiscretizeActions``)
+    :param n_step: ``n`` of the n-step loss ``J_n`` (DQfD: 10)
+    :param lambda_n: ``lambda_1``, weight of ``J_n`` (thesis: 0; ``> 0`` makes the buffer compute n-step returns)
+    :param lambda_margin: ``lambda_2``, weight of the large-margin loss ``J_E`` (thesis: 1)
+    :param l2_coef: ``lambda_3``, L2 regularisation (``1/2 ||theta||^2``); ``None``: 1e-5 (thesis) when the model has
+        demonstrations, 0 without
+    :param margin: the margin ``l(a_E, a)`` of the large-margin loss (DQfD: 0.8)
+    :param demo_priority_eps: ``eps_d``, priority bonus of demonstration transitions (thesis: 0.01)
+    :param agent_priority_eps: ``eps_a``, priority bonus of agent transitions; ``None``: the buffer's
+        ``priority_eps`` (default 1e-4, the thesis value)
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: tensorboard log folder
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``dueling``, ``rescale_shared_gradients``,
@@ -177,6 +254,14 @@ class BDQ(OffPolicyAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
         max_grad_norm: float = 10,
+        demonstrations: Demonstrations | None = None,
+        n_step: int = 10,
+        lambda_n: float = 0.0,
+        lambda_margin: float = 1.0,
+        l2_coef: float | None = None,
+        margin: float = 0.8,
+        demo_priority_eps: float = 0.01,
+        agent_priority_eps: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -203,15 +288,16 @@ class BDQ(OffPolicyAlgorithm):
             raise ValueError(f"target_update_interval must be >= 1, got {target_update_interval}")
         if not max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0, got {max_grad_norm}")
+        _check_dqfd_arguments(demonstrations, n_step, lambda_n, lambda_margin, l2_coef, margin)
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
         if replay_buffer_class is None:
             replay_buffer_class = PrioritizedReplayBuffer
-        if issubclass(replay_buffer_class, PrioritizedReplayBuffer):
-            given = replay_buffer_kwargs.setdefault("prioritized", prioritized_replay)
-            if bool(given) != bool(prioritized_replay):
-                raise ValueError(
-                    f"replay_buffer_kwargs['prioritized']={given!r} contradicts prioritized_replay={prioritized_replay!r}"
-                )
+        wanted: dict[str, Any] = {"prioritized": prioritized_replay, "demo_priority_eps": demo_priority_eps}
+        if agent_priority_eps is not None:
+            wanted["priority_eps"] = agent_priority_eps
+        if lambda_n > 0:
+            wanted.update(n_step=int(n_step), gamma=gamma)
+        _buffer_kwargs(replay_buffer_class, replay_buffer_kwargs, wanted, demonstrations is not None or lambda_n > 0)
         super().__init__(
             policy,
             env,
@@ -251,6 +337,15 @@ class BDQ(OffPolicyAlgorithm):
         self._n_calls = 0
         self.max_grad_norm = max_grad_norm
         self.exploration_rate = 0.0
+        self.demonstrations = demonstrations
+        self.n_step = int(n_step)
+        self.lambda_n = float(lambda_n)
+        self.lambda_margin = float(lambda_margin)
+        self.l2_coef = None if l2_coef is None else float(l2_coef)
+        self.margin = float(margin)
+        self.demo_priority_eps = float(demo_priority_eps)
+        self.agent_priority_eps = None if agent_priority_eps is None else float(agent_priority_eps)
+        self.pretrain_steps = 0
         if _init_setup_model:
             self._setup_model()
 
@@ -266,6 +361,8 @@ class BDQ(OffPolicyAlgorithm):
         self._nvec = nvec
         self._action_start = start
         self._action_start_t = th.as_tensor(start, dtype=th.long, device=self.device)
+        if self.demonstrations is not None:
+            self.set_demonstrations(self.demonstrations)
         if self.n_envs > 1 and self.n_envs > self.target_update_interval:
             warnings.warn(
                 "The number of environments used is greater than the target network "
@@ -304,35 +401,68 @@ class BDQ(OffPolicyAlgorithm):
 
     def compute_loss(self, replay_data: Any) -> BDQLoss:
         """
-        BDQ loss of a batch (eq. 3.2.2-3.2.5), importance-weighted when the batch has ``weights``.
-
-        Subclasses add terms here (e.g. DQfD's n-step and large-margin losses on ``q_values``).
+        BDQ loss of a batch (eq. 3.2.2-3.2.5), importance-weighted when the batch has ``weights``; with the DQfD
+        terms (eq. 3.3.2) when the batch has demonstration samples (``is_demo``, large-margin loss) or n-step returns
+        (``n_step``, with ``lambda_n > 0``).
 
         :param replay_data: a batch from the replay buffer
         :return: the loss and the per-branch TD errors
         """
-        obs, next_obs = replay_data.observations, replay_data.next_observations
+        obs = replay_data.observations
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        q_values = self.q_net.q_values(obs)
+        targets = self._td_targets(replay_data.next_observations, replay_data.rewards, replay_data.dones, discounts)
+        actions = self._branch_actions(replay_data.actions)
+        q_taken = q_values.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        weights = getattr(replay_data, "weights", None)
+        per_branch = branch_td_loss(q_taken, targets, self.loss)
+        q_detached = q_taken.detach()
+        td_errors = targets - q_detached
+        is_demo = getattr(replay_data, "is_demo", None)
+        n_step = getattr(replay_data, "n_step", None) if self.lambda_n > 0 else None
+        use_margin = is_demo is not None and self.lambda_margin > 0
+        if not use_margin and n_step is None:
+            # mean over batch and branches of w_i * l(delta_id) = E_i[w_i * 1/N sum_d l(delta_id)]  (eq. 3.2.5)
+            loss = (per_branch * weights).mean() if weights is not None else per_branch.mean()
+            return BDQLoss(loss=loss, td_errors=td_errors, q_taken=q_detached, q_values=q_values)
+        # DQfD (eq. 3.3.2): per-sample J_DQ + lambda_1 J_n + lambda_2 J_E, each averaged over the branches
+        per_sample = per_branch.mean(dim=1)
+        terms = {"td_loss": per_sample.detach().mean()}
+        if n_step is not None:
+            n_targets = self._td_targets(n_step.next_observations, n_step.rewards, n_step.dones, n_step.discounts)
+            n_loss = branch_td_loss(q_taken, n_targets, self.loss).mean(dim=1)
+            per_sample = per_sample + self.lambda_n * n_loss
+            terms["n_step_loss"] = n_loss.detach().mean()
+        if is_demo is not None:
+            demo = is_demo.reshape(-1)
+            n_demo = demo.sum()
+            terms["demo_fraction"] = n_demo / demo.numel()
+            if use_margin:
+                margin_loss = large_margin_loss(q_values, actions, self.margin).mean(dim=1) * demo
+                per_sample = per_sample + self.lambda_margin * margin_loss
+                terms["margin_loss"] = margin_loss.detach().sum() / n_demo.clamp(min=1.0)
+        loss = (per_sample * weights.reshape(-1)).mean() if weights is not None else per_sample.mean()
+        return BDQLoss(loss=loss, td_errors=td_errors, q_taken=q_detached, q_values=q_values, terms=terms)
+
+    def _td_targets(self, next_obs: Any, rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | float) -> th.Tensor:
+        """Per-branch double-Q targets ``(batch, n_branches)`` from ``next_obs`` (no gradient)."""
         with th.no_grad():
             next_q_target = self.q_net_target.q_values(next_obs)
             # Double Q: the online network picks a*_d, the target network evaluates it. (A batched online forward of
             # obs and next_obs was measured no faster on CPU, and slower for larger networks: its backward covers
             # both halves.)
             next_q_online = self.q_net.q_values(next_obs) if self.double_q else next_q_target
-        q_values = self.q_net.q_values(obs)
-        with th.no_grad():
             next_q = next_q_target.gather(-1, next_q_online.argmax(dim=-1, keepdim=True)).squeeze(-1)
-            targets = branch_td_targets(replay_data.rewards, replay_data.dones, next_q, discounts, self.td_target)
-        q_taken = q_values.gather(-1, self._branch_actions(replay_data.actions).unsqueeze(-1)).squeeze(-1)
-        weights = getattr(replay_data, "weights", None)
-        # mean over batch and branches of w_i * l(delta_id) = E_i[w_i * 1/N sum_d l(delta_id)]  (eq. 3.2.5)
-        if self.loss == "mse":
-            per_branch = (q_taken - targets).pow(2)
-        else:
-            per_branch = F.smooth_l1_loss(q_taken, targets, reduction="none")
-        loss = (per_branch * weights).mean() if weights is not None else per_branch.mean()
-        q_detached = q_taken.detach()
-        return BDQLoss(loss=loss, td_errors=targets - q_detached, q_taken=q_detached, q_values=q_values)
+            return branch_td_targets(rewards, dones, next_q, discounts, self.td_target)
+
+    def _update(self, replay_data: Any, prioritized: bool) -> BDQLoss:
+        """One gradient step on a batch, then its priorities."""
+        out = self.compute_loss(replay_data)
+        self._gradient_step(out.loss)
+        if prioritized:
+            # update_priorities sums |delta_d| over the branches (eq. 3.2.6) and adds eps_a / eps_d
+            self.replay_buffer.update_priorities(replay_data.indices, out.td_errors.cpu().numpy())  # type: ignore[union-attr]
+        return out
 
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         self.policy.set_training_mode(True)
@@ -342,19 +472,21 @@ class BDQ(OffPolicyAlgorithm):
         if prioritized:
             buffer.anneal_beta(1.0 - self._current_progress_remaining)  # type: ignore[union-attr]
         loss_sum = th.zeros((), device=self.device)
+        term_sums: dict[str, th.Tensor] = {}
         out = None
         for _ in range(gradient_steps):
             replay_data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            out = self.compute_loss(replay_data)
-            self._gradient_step(out.loss)
-            if prioritized:
-                # update_priorities sums |delta_d| over the branches (eq. 3.2.6)
-                buffer.update_priorities(replay_data.indices, out.td_errors.cpu().numpy())  # type: ignore[union-attr]
+            out = self._update(replay_data, prioritized)
             loss_sum += out.loss.detach()
+            if out.terms:
+                for name, value in out.terms.items():
+                    term_sums[name] = term_sums.get(name, 0.0) + value
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if out is not None:
             self.logger.record("train/loss", loss_sum.item() / gradient_steps)
+            for name, value in term_sums.items():
+                self.logger.record(f"train/{name}", float(value) / gradient_steps)
             # TD errors and Q-values of the last batch
             self.logger.record("train/td_error", out.td_errors.abs().mean().item())
             q_mean = out.q_taken.mean(dim=0).cpu().numpy()
@@ -364,13 +496,167 @@ class BDQ(OffPolicyAlgorithm):
             if prioritized:
                 self.logger.record("train/beta", buffer.beta)  # type: ignore[union-attr]
 
+    @property
+    def effective_l2_coef(self) -> float:
+        """``lambda_3`` in use: ``l2_coef``, or (``None``) 1e-5 with demonstrations and 0 without."""
+        if self.l2_coef is not None:
+            return self.l2_coef
+        return 1e-5 if self.has_demonstrations else 0.0
+
     def _gradient_step(self, loss: th.Tensor) -> None:
-        """Backward, BDQ's shared-trunk gradient rescaling, gradient clipping and the optimizer step."""
+        """
+        Backward, BDQ's shared-trunk gradient rescaling, the L2 term's gradient (DQfD), gradient clipping and the
+        optimizer step.
+        """
         self.policy.optimizer.zero_grad()
         loss.backward()
         self.q_net.scale_shared_gradients()
+        l2 = self.effective_l2_coef
+        if l2 > 0:
+            # d/dtheta (l2 / 2 ||theta||^2), after the rescaling (which only concerns the TD-style terms)
+            with_grad = [p for p in self._q_params if p.grad is not None]
+            th._foreach_add_([p.grad for p in with_grad], with_grad, alpha=l2)  # type: ignore[misc]
         th.nn.utils.clip_grad_norm_(self._q_params, self.max_grad_norm)
         self.policy.optimizer.step()
+
+    # --- demonstrations (DQfD) -------------------------------------------------------------------------------------
+    @property
+    def has_demonstrations(self) -> bool:
+        """Whether the replay buffer holds demonstrations."""
+        return isinstance(self.replay_buffer, PrioritizedReplayBuffer) and self.replay_buffer.n_demonstrations > 0
+
+    def _check_demonstrations(self, demonstrations: Demonstrations) -> None:
+        if not isinstance(demonstrations, Demonstrations):
+            raise TypeError(f"demonstrations must be a Demonstrations, got {type(demonstrations).__name__}")
+        if len(demonstrations) == 0:
+            raise ValueError("The demonstrations are empty (0 transitions)")
+        n = self.n_branches
+        actions = np.asarray(demonstrations.actions, dtype=np.float64)
+        if actions.ndim != 2 or actions.shape[1] != n:
+            raise ValueError(
+                f"Demonstration actions have shape {actions.shape}, the model has {n} action branches "
+                f"({self.action_space}): load them with the env the model acts in, through the same wrappers "
+                "(load_demonstrations(..., env=env) with DiscretizeActions)"
+            )
+        low, high = self._action_start, self._action_start + self._nvec - 1
+        bad = ~np.isfinite(actions) | (np.abs(actions - np.rint(actions)) > 1e-6) | (actions < low) | (actions > high)
+        if bad.any():
+            i, d = np.argwhere(bad)[0]
+            raise ValueError(
+                f"Demonstration action {i} has {actions[i, d]!r} in branch {d}, which is not an action index in "
+                f"[{low[d]}, {high[d]}] of {self.action_space}: the demonstrations must be encoded with this env's "
+                "DiscretizeActions (load_demonstrations(..., env=env))"
+            )
+
+    def set_demonstrations(self, demonstrations: Demonstrations) -> None:
+        """
+        Store demonstration transitions permanently in the replay buffer (replacing any stored before).
+
+        :param demonstrations: transitions with actions in this model's encoding and the env's own observations
+        :raises ValueError: for empty demonstrations, or actions or observations that do not fit the model
+        """
+        if not isinstance(self.replay_buffer, PrioritizedReplayBuffer):
+            raise ValueError(
+                "Demonstrations (DQfD) need a PrioritizedReplayBuffer, got "
+                f"{type(self.replay_buffer).__name__ if self.replay_buffer is not None else None}"
+            )
+        self._check_demonstrations(demonstrations)
+        self.replay_buffer.set_demonstrations(demonstrations)
+        self.demonstrations = demonstrations
+
+    def pretrain(
+        self: SelfBDQ,
+        demonstrations: Demonstrations | None = None,
+        gradient_steps: int = 50_000,
+        batch_size: int | None = None,
+        learning_rate: float | None = None,
+        log_interval: int = 1000,
+        progress_bar: bool = False,
+    ) -> SelfBDQ:
+        """
+        DQfD's pretraining phase (thesis 3.3, 4.3.2): gradient steps on demonstration batches only, with the full
+        loss ``J`` (1-step TD, n-step, large margin, L2), updating the demonstrations' priorities and the target
+        network every ``target_update_interval`` gradient steps. ``learn()`` afterwards samples mixed batches.
+
+        Logs ``pretrain/loss``, ``pretrain/td_loss``, ``pretrain/margin_loss``, ``pretrain/n_step_loss`` (when
+        ``lambda_n > 0``), ``pretrain/td_error`` and ``pretrain/accuracy`` (fraction of branches whose greedy action
+        is the demonstrated one) every ``log_interval`` steps (the step axis is the gradient step).
+
+        :param demonstrations: demonstrations to store first (replacing those stored); ``None``: those the model
+            already has (``BDQ(..., demonstrations=demos)``)
+        :param gradient_steps: number of updates (thesis: 50,000)
+        :param batch_size: mini-batch size; ``None``: the model's ``batch_size`` (thesis: 32)
+        :param learning_rate: learning rate of the pretraining; ``None``: the model's current one
+        :param log_interval: gradient steps between log dumps
+        :param progress_bar: show a progress bar
+        :return: self
+        :raises ValueError: without demonstrations
+        """
+        if demonstrations is not None and (demonstrations is not self.demonstrations or not self.has_demonstrations):
+            self.set_demonstrations(demonstrations)
+        if not self.has_demonstrations:
+            raise ValueError(
+                "pretrain needs demonstrations: BDQ(..., demonstrations=demos), model.set_demonstrations(demos) or "
+                "model.pretrain(demos)"
+            )
+        buffer = self.replay_buffer
+        assert isinstance(buffer, PrioritizedReplayBuffer)
+        prioritized = buffer.prioritized
+        batch_size = self.batch_size if batch_size is None else int(batch_size)
+        if getattr(self, "_logger", None) is None:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, "BDQ_pretrain")
+        lr = self.lr_schedule(self._current_progress_remaining) if learning_rate is None else float(learning_rate)
+        update_learning_rate(self.policy.optimizer, lr)
+        self.policy.set_training_mode(True)
+        bar = None
+        if progress_bar:
+            from tqdm.rich import tqdm
+
+            bar = tqdm(total=int(gradient_steps), desc="pretrain")
+        sums: dict[str, float] = {}
+        count = 0
+        interval = max(int(log_interval), 1)
+        try:
+            for step in range(1, int(gradient_steps) + 1):
+                replay_data = buffer.sample_demonstrations(batch_size, env=self._vec_normalize_env)
+                out = self._update(replay_data, prioritized)
+                self.pretrain_steps += 1
+                if self.pretrain_steps % self.target_update_interval == 0:
+                    polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                with th.no_grad():
+                    accuracy = (out.q_values.argmax(dim=-1) == self._branch_actions(replay_data.actions)).float().mean()
+                stats = {"loss": out.loss.detach(), "td_error": out.td_errors.abs().mean(), "accuracy": accuracy}
+                stats.update({k: v for k, v in (out.terms or {}).items() if k != "demo_fraction"})
+                for name, value in stats.items():
+                    sums[name] = sums.get(name, 0.0) + float(value)
+                count += 1
+                if bar is not None:
+                    bar.update(1)
+                if step % interval == 0 or step == gradient_steps:
+                    for name, value in sums.items():
+                        self.logger.record(f"pretrain/{name}", value / count)
+                    self.logger.record("pretrain/gradient_steps", self.pretrain_steps)
+                    self.logger.dump(self.pretrain_steps)
+                    sums, count = {}, 0
+        finally:
+            if bar is not None:
+                bar.close()
+        return self
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        env_reset = reset_num_timesteps or self._last_obs is None
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if env_reset and isinstance(self.replay_buffer, PrioritizedReplayBuffer):
+            self.replay_buffer.mark_episode_end()  # the env restarts: n-step windows must not run across
+        return out
 
     # --- acting ----------------------------------------------------------------------------------------------------
     def predict(
@@ -431,6 +717,7 @@ class BDQ(OffPolicyAlgorithm):
             "_action_start_t",
             "_nvec",
             "_action_start",
+            "demonstrations",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -12,6 +12,12 @@ transition stored at row ``r`` for environment ``e`` is leaf ``r * n_envs + e``.
 storage goes through :meth:`PrioritizedReplayBuffer._leaves_to_storage`, and the priority bonus of a leaf through
 :meth:`PrioritizedReplayBuffer._priority_bonus`, so that permanent demonstration entries (DQfD: their own segment of
 leaves that is never overwritten, with their own ``eps_demo`` bonus) can be added as a further leaf segment.
+
+**Demonstrations** (DQfD, thesis 3.3): :meth:`PrioritizedReplayBuffer.set_demonstrations` stores demonstration
+transitions in a separate, permanent storage whose leaves follow the agent's leaves in the same sum tree (leaf
+``n_agent_leaves + i`` is demonstration ``i``), so agent data ring-buffers around them and never overwrites them, and
+prioritized sampling draws mixed batches. **n-step returns** (``n_step > 1``): every batch also carries the n-step
+return of each transition within its episode (:class:`NStepSamples`).
 """
 
 from __future__ import annotations
@@ -26,7 +32,48 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.preprocessing import get_obs_shape, is_image_space, is_image_space_channels_first
 from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["PrioritizedReplayBuffer", "PrioritizedReplayBufferSamples", "SumTree"]
+__all__ = ["NStepSamples", "PrioritizedReplayBuffer", "PrioritizedReplayBufferSamples", "SumTree", "n_step_windows"]
+
+
+class NStepSamples(NamedTuple):
+    """
+    The n-step part of a batch: ``R = sum_{k<m} gamma^k r_{t+k}`` over the ``m <= n`` transitions of the window that
+    belong to the episode (the window stops after a done, at an episode break, and at the newest transition).
+
+    :param rewards: n-step returns ``R`` ``(batch, 1)``
+    :param next_observations: the next observation of the window's last transition (``s_{t+m}``)
+    :param dones: ``1`` when the window ends with a true termination (no bootstrap), ``(batch, 1)``
+    :param discounts: ``gamma^m`` ``(batch, 1)``
+    """
+
+    rewards: th.Tensor
+    next_observations: th.Tensor | dict[str, th.Tensor]
+    dones: th.Tensor
+    discounts: th.Tensor
+
+
+def n_step_windows(
+    rewards: np.ndarray, ends: np.ndarray, valid: np.ndarray, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    n-step returns of windows of transitions, vectorised over the batch: column ``k`` of each array describes the
+    ``k``-th transition of the window (``k = 0`` is the sampled one). A window holds its transitions up to and
+    including the first one that ends the episode, and only valid ones (``valid`` must be a prefix per row).
+
+    :param rewards: ``(batch, n)`` rewards
+    :param ends: ``(batch, n)`` ``True`` where a transition ends its episode (done, or an episode break)
+    :param valid: ``(batch, n)`` ``True`` where the transition exists (``valid[:, 0]`` must be ``True``)
+    :param gamma: discount
+    :return: the returns ``sum_{k<m} gamma^k r_{t+k}``, the window lengths ``m`` and ``gamma^m``
+    """
+    ends = np.asarray(ends, dtype=bool)
+    before = np.zeros_like(ends)
+    before[:, 1:] = np.cumsum(ends[:, :-1], axis=1) > 0  # an earlier transition of the window ended the episode
+    active = np.asarray(valid, dtype=bool) & ~before
+    powers = np.power(float(gamma), np.arange(rewards.shape[1], dtype=np.float64))
+    returns = (np.where(active, rewards, 0.0) * powers).sum(axis=1)
+    length = active.sum(axis=1)
+    return returns, length, np.power(float(gamma), length.astype(np.float64))
 
 
 class PrioritizedReplayBufferSamples(NamedTuple):
@@ -42,6 +89,8 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     :param discounts: per-sample discount (n-step returns), ``None`` for 1-step transitions
     :param weights: importance-sampling weights ``(batch, 1)`` (max-normalised), ``None`` for uniform replay
     :param indices: leaf ids of the sampled transitions, to pass to ``update_priorities``
+    :param is_demo: ``1`` for demonstration transitions ``(batch, 1)``; ``None`` when the buffer has none
+    :param n_step: the n-step returns (:class:`NStepSamples`) when the buffer has ``n_step > 1``
     """
 
     observations: th.Tensor | dict[str, th.Tensor]
@@ -52,6 +101,8 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
     weights: th.Tensor | None = None
     indices: np.ndarray | None = None
+    is_demo: th.Tensor | None = None
+    n_step: NStepSamples | None = None
 
 
 class SumTree:
@@ -310,6 +361,19 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param frame_stack_axis: stacking axis of the observation (an int, or a ``{key: axis}`` mapping)
     :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``)
     :param tree_fanout: children per sum-tree node
+    :param demo_priority_eps: priority bonus of demonstration transitions (DQfD ``eps_d``, thesis: 0.01); the agent's
+        is ``priority_eps`` (``eps_a``)
+    :param n_step: ``n > 1``: batches also carry n-step returns (``samples.n_step``), computed at sample time
+        within episodes for agent data and once for demonstrations
+    :param gamma: discount of the n-step returns
+
+    **Demonstrations** (DQfD): :meth:`set_demonstrations` stores transitions permanently, outside the agent's ring:
+    they are sampled with the agent's data (their own leaves of the sum tree, bonus ``demo_priority_eps``) and never
+    overwritten. Observations are given as the env produces them (one frame, channel-last images); they are brought
+    to this buffer's observation space at sample time: transposed to channel-first when the space is
+    (``VecTransposeImage``) and stacked ``k`` deep within their episode (zeros before its first frame, as
+    ``VecFrameStack``) when the space holds ``k`` frames, each frame stored once. Demonstration ``dones`` are treated as
+    terminations. :meth:`sample_demonstrations` samples them alone (DQfD pretraining).
     """
 
     def __init__(
@@ -331,8 +395,20 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         frame_stack_axis: int | dict[str, int] | None = None,
         frame_capacity: int | None = None,
         tree_fanout: int = 32,
+        demo_priority_eps: float = 0.01,
+        n_step: int = 1,
+        gamma: float = 0.99,
     ):
         self._check_arguments(buffer_size, n_envs, alpha, beta, final_beta, priority_eps, frame_stack)
+        if not (np.isfinite(demo_priority_eps) and demo_priority_eps > 0):
+            raise ValueError(f"PrioritizedReplayBuffer: demo_priority_eps must be > 0, got {demo_priority_eps}")
+        if isinstance(n_step, bool) or int(n_step) != n_step or n_step < 1:
+            raise ValueError(f"PrioritizedReplayBuffer: n_step must be an int >= 1, got {n_step!r}")
+        if not 0.0 <= float(gamma) <= 1.0:
+            raise ValueError(f"PrioritizedReplayBuffer: gamma must be in [0, 1], got {gamma}")
+        self.demo_priority_eps = float(demo_priority_eps)
+        self.n_step = int(n_step)
+        self.gamma = float(gamma)
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         self.buffer_size = max(int(buffer_size) // int(n_envs), 1)
         self.optimize_memory_usage = bool(optimize_memory_usage)
@@ -379,6 +455,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.rewards = np.zeros((rows, n), dtype=np.float32)
         self.dones = np.zeros((rows, n), dtype=np.float32)
         self.timeouts = np.zeros((rows, n), dtype=np.float32)
+        # episode breaks without a done (the env was reset between two learn() calls): n-step windows stop there
+        self._breaks = np.zeros((rows, n), dtype=bool)
         self._n_adds = 0
 
         self._init_frames(subspaces, frame_stack_axis, frame_capacity)
@@ -390,8 +468,10 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self._episode_start = np.ones(n, dtype=bool)
         self._dead_upto = np.zeros(n, dtype=np.int64)  # per env: rows added before this count have expired
 
+        self.n_agent_leaves = rows * n
         self.tree = SumTree(rows * n, fanout=tree_fanout) if self.prioritized else None
         self._last_indices: np.ndarray | None = None
+        self._demo: _DemoStorage | None = None
         self._warn_if_too_large()
 
     # --- construction helpers ------------------------------------------------------------------------------------
@@ -517,6 +597,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         total = sum(a.nbytes for a in arrays)
         if self.tree is not None:
             total += sum(a.nbytes for a in self.tree._sums) + self.tree._last_writer.nbytes
+        if self._demo is not None:
+            total += self._demo.nbytes()
         return int(total)
 
     # --- adding ----------------------------------------------------------------------------------------------------
@@ -544,6 +626,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             self._add_frames(pos, obs, next_obs, done)
         self.actions[pos] = np.asarray(action).reshape((self.n_envs, self.action_dim))
         self.rewards[pos] = np.asarray(reward)
+        self._breaks[pos] = False
         self.dones[pos] = np.asarray(done)
         if self.handle_timeout_termination:
             self.timeouts[pos] = np.array([info.get("TimeLimit.truncated", False) for info in infos])
@@ -641,23 +724,38 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         return np.maximum(self._dead_upto, max(first, 0))
 
     def _leaves_to_storage(self, leaves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Agent leaves -> (rows, envs) of the ring storage."""
         return leaves // self.n_envs, leaves % self.n_envs
 
     def _priority_bonus(self, leaves: np.ndarray) -> np.ndarray | float:
-        """The ``eps`` added to the priority of each leaf (DQfD will give demonstration leaves their own)."""
-        return self.priority_eps
+        """The ``eps`` added to the priority of each leaf: ``demo_priority_eps`` for demonstration leaves."""
+        if self._demo is None:
+            return self.priority_eps
+        return np.where(leaves >= self.n_agent_leaves, self.demo_priority_eps, self.priority_eps)
 
     def _sample_uniform(self, batch_size: int) -> np.ndarray:
         start = self._alive_start()
         counts = self._n_adds - start
         total = int(counts.sum())
-        if total <= 0:
+        n_demo = 0 if self._demo is None else len(self._demo)
+        if total + n_demo <= 0:
             raise ValueError("PrioritizedReplayBuffer.sample: the buffer holds no transition that can be sampled yet")
+        if n_demo:
+            flat = np.random.randint(0, total + n_demo, size=batch_size)
+            leaves = np.empty(batch_size, dtype=np.int64)
+            demo = flat >= total
+            leaves[demo] = self.n_agent_leaves + flat[demo] - total
+            agent = np.flatnonzero(~demo)
+            if agent.size:
+                leaves[agent] = self._uniform_agent_leaves(flat[agent], start, counts, total)
+            return leaves
+        return self._uniform_agent_leaves(np.random.randint(0, total, size=batch_size), start, counts, total)
+
+    def _uniform_agent_leaves(self, flat: np.ndarray, start: np.ndarray, counts: np.ndarray, total: int) -> np.ndarray:
         if self.n_envs == 1:
-            ages = start[0] + np.random.randint(0, total, size=batch_size)
-            envs = np.zeros(batch_size, dtype=np.int64)
+            ages = start[0] + flat
+            envs = np.zeros(len(flat), dtype=np.int64)
         else:
-            flat = np.random.randint(0, total, size=batch_size)
             ends = np.cumsum(counts)
             envs = np.searchsorted(ends, flat, side="right")
             ages = start[envs] + flat - (ends[envs] - counts[envs])
@@ -665,7 +763,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
         """
-        Sample a batch: proportionally to priority (stratified) or uniformly when ``prioritized=False``.
+        Sample a batch: proportionally to priority (stratified) or uniformly when ``prioritized=False``; agent and
+        demonstration transitions alike.
 
         :param batch_size: number of transitions
         :param env: VecNormalize wrapper to normalise observations and rewards, as in SB3
@@ -675,16 +774,58 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             raise ValueError(f"PrioritizedReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
         weights = None
         if self.tree is not None:
-            if self._n_adds == 0:
+            if self._n_adds == 0 and self._demo is None:
                 raise ValueError("PrioritizedReplayBuffer.sample: the buffer is empty")
             leaves, p = self.tree.sample(int(batch_size))
             # w_i = (N P(i))^-beta / max_j (N P(j))^-beta = (p_i / p_min)^-beta
             weights = np.power(p * (1.0 / self.tree.min()), -self.beta)
         else:
             leaves = self._sample_uniform(int(batch_size))
+        return self._samples_of_leaves(leaves, env, weights)
+
+    def sample_demonstrations(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+        """
+        Sample demonstration transitions only (DQfD pretraining): proportionally to their priorities (importance
+        weights normalised over the demonstrations) or uniformly when ``prioritized=False``.
+
+        :param batch_size: number of transitions
+        :param env: VecNormalize wrapper, as in :meth:`sample`
+        :return: the batch (``indices`` are leaf ids for :meth:`update_priorities`)
+        """
+        if self._demo is None:
+            raise ValueError("PrioritizedReplayBuffer.sample_demonstrations: the buffer holds no demonstrations")
+        batch_size = int(batch_size)
+        n_demo = len(self._demo)
+        weights = None
+        if self.tree is not None:
+            values = self.tree.leaves[self.n_agent_leaves :]
+            cumulative = np.cumsum(values)
+            total = float(cumulative[-1])
+            u = (np.arange(batch_size) + np.random.random(batch_size)) * (total / batch_size)
+            index = np.minimum(np.searchsorted(cumulative, u, side="right"), n_demo - 1)
+            p = values[index]
+            weights = np.power(p * (1.0 / float(values.min())), -self.beta)
+        else:
+            index = np.random.randint(0, n_demo, size=batch_size)
+        return self._samples_of_leaves(self.n_agent_leaves + index, env, weights)
+
+    def _samples_of_leaves(
+        self, leaves: np.ndarray, env: VecNormalize | None, weights: np.ndarray | None
+    ) -> PrioritizedReplayBufferSamples:
         self._last_indices = leaves  # update_priorities(samples.indices, ...) trusts these without a range check
-        rows, envs = self._leaves_to_storage(leaves)
-        return self._get_samples_at(rows, envs, env, weights=weights, leaves=leaves)
+        if self._demo is None:
+            rows, envs = self._leaves_to_storage(leaves)
+            return self._get_samples_at(rows, envs, env, weights=weights, leaves=leaves)
+        demo = leaves >= self.n_agent_leaves
+        agent_pos, demo_pos = np.flatnonzero(~demo), np.flatnonzero(demo)
+        parts = []
+        if agent_pos.size:
+            rows, envs = self._leaves_to_storage(leaves[agent_pos])
+            parts.append(self._gather(rows, envs))
+        if demo_pos.size:
+            parts.append(self._demo.gather(leaves[demo_pos] - self.n_agent_leaves, self.n_step, self.gamma))
+        data = parts[0] if len(parts) == 1 else _merge(parts, np.argsort(np.concatenate([agent_pos, demo_pos])))
+        return self._to_samples(data, env, weights, leaves, is_demo=demo)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
         """SB3 semantics: rows ``batch_inds``, each with a random env (no importance weights)."""
@@ -712,14 +853,20 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
         return stack(window[:, :k]), stack(window[:, 1:])
 
-    def _get_samples_at(
-        self,
-        rows: np.ndarray,
-        envs: np.ndarray,
-        env: VecNormalize | None = None,
-        weights: np.ndarray | None = None,
-        leaves: np.ndarray | None = None,
-    ) -> PrioritizedReplayBufferSamples:
+    def _next_observations(self, rows: np.ndarray, envs: np.ndarray) -> dict[Hashable, np.ndarray]:
+        e: np.ndarray | int = envs if self.n_envs > 1 else 0
+        next_obs: dict[Hashable, np.ndarray] = {}
+        for key in self._full_keys:
+            if self.optimize_memory_usage:
+                next_obs[key] = self._obs[key][(rows + 1) % self.buffer_size, e]
+            else:
+                next_obs[key] = self._next_obs[key][rows, e]
+        for key in self._lazy_keys:
+            next_obs[key] = self._stacks(key, rows, envs)[1]
+        return next_obs
+
+    def _gather(self, rows: np.ndarray, envs: np.ndarray) -> dict[str, Any]:
+        """The stored arrays of agent transitions ``(rows, envs)`` (numpy, not normalised)."""
         obs: dict[Hashable, np.ndarray] = {}
         next_obs: dict[Hashable, np.ndarray] = {}
         # A scalar env index is a cheaper gather than an index array.
@@ -732,29 +879,132 @@ class PrioritizedReplayBuffer(ReplayBuffer):
                 next_obs[key] = self._next_obs[key][rows, e]
         for key in self._lazy_keys:
             obs[key], next_obs[key] = self._stacks(key, rows, envs)
-        # Every array below is a fresh copy (fancy indexing), so the tensors can share its memory.
-        if self._dict_obs:
-            obs_n = self._normalize_obs(obs, env)  # type: ignore[arg-type]
-            next_n = self._normalize_obs(next_obs, env)  # type: ignore[arg-type]
-            obs_t: Any = {key: self.to_torch(value, copy=False) for key, value in obs_n.items()}  # type: ignore[union-attr]
-            next_t: Any = {key: self.to_torch(value, copy=False) for key, value in next_n.items()}  # type: ignore[union-attr]
-        else:
-            obs_t = self.to_torch(self._normalize_obs(obs[None], env), copy=False)  # type: ignore[arg-type]
-            next_t = self.to_torch(self._normalize_obs(next_obs[None], env), copy=False)  # type: ignore[arg-type]
         dones = self.dones[rows, e]
         if self.handle_timeout_termination:
             dones = dones * (1.0 - self.timeouts[rows, e])
-        rewards = self._normalize_reward(self.rewards[rows, e].reshape(-1, 1), env)
+        data: dict[str, Any] = {
+            "obs": obs,
+            "next_obs": next_obs,
+            "actions": self.actions[rows, e],
+            "rewards": self.rewards[rows, e],
+            "dones": dones,
+        }
+        if self.n_step > 1:
+            data.update(self._agent_n_step(rows, envs))
+        return data
+
+    def _agent_n_step(self, rows: np.ndarray, envs: np.ndarray) -> dict[str, Any]:
+        """n-step windows of agent transitions: within the episode, never past the newest transition."""
+        size, k = self.buffer_size, np.arange(self.n_step)
+        ahead = (self.pos - 1 - rows) % size  # transitions of the same env added after each row
+        window = (rows[:, None] + k) % size
+        e = envs[:, None] if self.n_envs > 1 else 0
+        ends = (self.dones[window, e] > 0) | self._breaks[window, e]
+        returns, length, discount = n_step_windows(self.rewards[window, e], ends, k <= ahead[:, None], self.gamma)
+        last_rows = (rows + length - 1) % size
+        e1: np.ndarray | int = envs if self.n_envs > 1 else 0
+        terminal = self.dones[last_rows, e1]
+        if self.handle_timeout_termination:
+            terminal = terminal * (1.0 - self.timeouts[last_rows, e1])
+        return {
+            "n_rewards": returns,
+            "n_next_obs": self._next_observations(last_rows, envs),
+            "n_dones": terminal,
+            "n_discounts": discount,
+        }
+
+    def _get_samples_at(
+        self,
+        rows: np.ndarray,
+        envs: np.ndarray,
+        env: VecNormalize | None = None,
+        weights: np.ndarray | None = None,
+        leaves: np.ndarray | None = None,
+    ) -> PrioritizedReplayBufferSamples:
+        return self._to_samples(self._gather(rows, envs), env, weights, leaves)
+
+    def _obs_to_torch(self, obs: dict[Hashable, np.ndarray], env: VecNormalize | None) -> Any:
+        # Every array is a fresh copy (fancy indexing), so the tensors can share its memory.
+        if self._dict_obs:
+            normalized = self._normalize_obs(obs, env)  # type: ignore[arg-type]
+            return {key: self.to_torch(value, copy=False) for key, value in normalized.items()}  # type: ignore[union-attr]
+        return self.to_torch(self._normalize_obs(obs[None], env), copy=False)  # type: ignore[arg-type]
+
+    def _to_samples(
+        self,
+        data: dict[str, Any],
+        env: VecNormalize | None,
+        weights: np.ndarray | None,
+        leaves: np.ndarray | None,
+        is_demo: np.ndarray | None = None,
+    ) -> PrioritizedReplayBufferSamples:
+        def column(x: np.ndarray) -> th.Tensor:
+            return self.to_torch(np.asarray(x, dtype=np.float32).reshape(-1, 1), copy=False)
+
+        n_step = None
+        if "n_rewards" in data:
+            n_step = NStepSamples(
+                rewards=column(self._normalize_reward(data["n_rewards"].reshape(-1, 1), env)),
+                next_observations=self._obs_to_torch(data["n_next_obs"], env),
+                dones=column(data["n_dones"]),
+                discounts=column(data["n_discounts"]),
+            )
+        rewards = self._normalize_reward(data["rewards"].reshape(-1, 1), env)
         return PrioritizedReplayBufferSamples(
-            observations=obs_t,
-            actions=self.to_torch(self.actions[rows, e], copy=False),
-            next_observations=next_t,
-            dones=self.to_torch(dones.reshape(-1, 1), copy=False),
+            observations=self._obs_to_torch(data["obs"], env),
+            actions=self.to_torch(data["actions"], copy=False),
+            next_observations=self._obs_to_torch(data["next_obs"], env),
+            dones=self.to_torch(data["dones"].reshape(-1, 1), copy=False),
             rewards=self.to_torch(rewards, copy=False),
             discounts=None,
             weights=None if weights is None else self.to_torch(weights.astype(np.float32).reshape(-1, 1), copy=False),
             indices=leaves,
+            is_demo=None if is_demo is None else column(is_demo),
+            n_step=n_step,
         )
+
+    # --- demonstrations --------------------------------------------------------------------------------------------
+    @property
+    def n_demonstrations(self) -> int:
+        """Number of stored demonstration transitions."""
+        return 0 if self._demo is None else len(self._demo)
+
+    def set_demonstrations(self, demonstrations: Any) -> None:
+        """
+        Store demonstration transitions permanently (replacing any stored before), each with the largest priority
+        seen so far. Agent data is kept.
+
+        :param demonstrations: a :class:`~sb3_branching.Demonstrations` (actions in this buffer's action encoding,
+            observations as the env produces them: see the class docstring)
+        :raises ValueError: for empty demonstrations and observations or actions that do not fit this buffer
+        """
+        self._demo = _DemoStorage(demonstrations, self)
+        if self.tree is not None:
+            self._resize_tree()
+
+    def clear_demonstrations(self) -> None:
+        """Remove the stored demonstrations."""
+        self._demo = None
+        if self.tree is not None:
+            self._resize_tree()
+
+    def mark_episode_end(self) -> None:
+        """The next transition of every env starts a new episode (n-step windows stop at the newest transition)."""
+        if self._n_adds:
+            self._breaks[(self.pos - 1) % self.buffer_size] = True
+
+    def _resize_tree(self, keep_agent: bool = True) -> None:
+        """A sum tree over the agent leaves plus the demonstration leaves (agent priorities kept)."""
+        assert self.tree is not None
+        n_demo = self.n_demonstrations
+        tree = SumTree(self.n_agent_leaves + n_demo, fanout=self.tree.fanout, top_size=self.tree.top_size)
+        if keep_agent:
+            agent = self.tree.leaves[: self.n_agent_leaves]
+            alive = np.flatnonzero(agent > 0)
+            tree.update(alive, agent[alive])
+        if n_demo:
+            tree.update(self.n_agent_leaves + np.arange(n_demo), np.full(n_demo, self.max_priority**self.alpha))
+        self.tree = tree
 
     # --- priorities ------------------------------------------------------------------------------------------------
     def update_priorities(self, indices: np.ndarray | th.Tensor, td_errors: np.ndarray | th.Tensor) -> None:
@@ -822,5 +1072,160 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self._next_nvalid[:] = 0
         self._episode_start[:] = True
         self._dead_upto[:] = 0
+        self._breaks[:] = False
         if self.tree is not None:
-            self.tree = SumTree(self.tree.capacity, fanout=self.tree.fanout, top_size=self.tree.top_size)
+            self._resize_tree(keep_agent=False)  # demonstrations stay, with fresh priorities
+
+
+def _merge(parts: list[dict[str, Any]], order: np.ndarray) -> dict[str, Any]:
+    """Concatenate gathered batches (same keys) and reorder their rows by ``order``."""
+    out: dict[str, Any] = {}
+    for name, first in parts[0].items():
+        if isinstance(first, dict):
+            out[name] = {key: np.concatenate([p[name][key] for p in parts])[order] for key in first}
+        else:
+            out[name] = np.concatenate([p[name] for p in parts])[order]
+    return out
+
+
+def _demo_layout(frame: tuple[int, ...], target: tuple[int, ...]) -> tuple[int, bool] | None:
+    """
+    How a demonstration frame of shape ``frame`` becomes an observation of shape ``target``: ``(k, transpose)`` with
+    ``k`` frames stacked on the frame's last axis (VecFrameStack) and an HWC -> CHW transpose (VecTransposeImage).
+    """
+    if frame == target:
+        return 1, False
+    if len(frame) == 3 and target == (frame[2], frame[0], frame[1]):
+        return 1, True
+    if len(frame) >= 1 and frame[-1] > 0 and len(target) == len(frame):
+        if target[:-1] == frame[:-1] and target[-1] % frame[-1] == 0:
+            return target[-1] // frame[-1], False
+        if len(frame) == 3 and target[1:] == frame[:2] and target[0] % frame[2] == 0:
+            return target[0] // frame[2], True
+    return None
+
+
+class _DemoStorage:
+    """
+    Demonstration transitions of a :class:`PrioritizedReplayBuffer` (observations as single frames, stacked and
+    transposed on the way out, see :meth:`PrioritizedReplayBuffer.set_demonstrations`).
+
+    :param demonstrations: the transitions
+    :param buffer: the buffer they are stored in (spaces, dtypes, ``n_step`` and ``gamma``)
+    """
+
+    def __init__(self, demonstrations: Any, buffer: PrioritizedReplayBuffer):
+        n = len(demonstrations)
+        if n == 0:
+            raise ValueError("PrioritizedReplayBuffer.set_demonstrations: the demonstrations are empty")
+        actions = np.asarray(demonstrations.actions)
+        if actions.reshape(n, -1).shape[1] != buffer.action_dim:
+            raise ValueError(
+                f"Demonstration actions have {actions.reshape(n, -1).shape[1]} dimensions, the action space "
+                f"{buffer.action_space} has {buffer.action_dim}: load the demonstrations with the env the agent acts in "
+                "(load_demonstrations(..., env=env), through the same wrappers, e.g. DiscretizeActions for BDQ)"
+            )
+        actions = actions.reshape(n, buffer.action_dim)
+        if np.issubdtype(buffer.actions.dtype, np.integer):
+            actions = np.rint(actions)
+        self.actions = actions.astype(buffer.actions.dtype)
+        self.rewards = np.asarray(demonstrations.rewards, dtype=np.float32).reshape(n)
+        self.dones = np.asarray(demonstrations.dones, dtype=bool).reshape(n)
+        starts = np.asarray(demonstrations.episode_starts, dtype=bool).reshape(n).copy()
+        starts[0] = True
+        starts[1:] |= self.dones[:-1]
+        self.episode_start = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+        self.ends = self.dones.copy()
+        self.ends[:-1] |= starts[1:]
+        self.ends[-1] = True
+        self.obs: dict[Hashable, np.ndarray] = {}
+        self.next_obs: dict[Hashable, np.ndarray] = {}
+        self.layout: dict[Hashable, tuple[int, bool]] = {}
+        self._read_observations(demonstrations, buffer)
+        self.n_step = buffer.n_step
+        if self.n_step > 1:
+            k = np.arange(self.n_step)
+            window = np.minimum(np.arange(n)[:, None] + k, n - 1)
+            valid = np.arange(n)[:, None] + k < n
+            returns, length, discount = n_step_windows(self.rewards[window], self.ends[window], valid, buffer.gamma)
+            self.n_returns = returns.astype(np.float32)
+            self.n_last = np.arange(n) + length - 1
+            self.n_dones = self.dones[self.n_last].astype(np.float32)
+            self.n_discounts = discount.astype(np.float32)
+
+    def _read_observations(self, demonstrations: Any, buffer: PrioritizedReplayBuffer) -> None:
+        shapes = buffer._shapes
+        obs, next_obs = demonstrations.observations, demonstrations.next_observations
+        if buffer._dict_obs:
+            if not isinstance(obs, dict) or set(obs) != set(shapes):
+                got = sorted(obs) if isinstance(obs, dict) else f"an array of shape {np.shape(obs)}"
+                raise ValueError(
+                    f"Demonstration observations must be a dict with the observation keys {sorted(map(str, shapes))}, "
+                    f"got {got}"
+                )
+        elif isinstance(obs, dict):
+            raise ValueError(
+                f"The observation space is not a Dict, but the demonstration observations are a dict {sorted(obs)}"
+            )
+        subspaces = buffer.observation_space.spaces if buffer._dict_obs else {None: buffer.observation_space}  # type: ignore[attr-defined]
+        for key, target in shapes.items():
+            o = np.asarray(obs[key] if buffer._dict_obs else obs)
+            no = np.asarray(next_obs[key] if buffer._dict_obs else next_obs)
+            frame = tuple(o.shape[1:])
+            layout = _demo_layout(frame, tuple(target))
+            name = "" if key is None else f" (key {key!r})"
+            if layout is None or no.shape != o.shape:
+                raise ValueError(
+                    f"Demonstration observations{name} of shape {frame} do not fit the observation space of shape "
+                    f"{tuple(target)}: expected the env's own observations (the same shape, channel-last images for a "
+                    "transposed space, or single frames of a VecFrameStack-ed space)"
+                )
+            dtype = subspaces[key].dtype
+            self.obs[key] = o.astype(dtype, copy=False)
+            self.next_obs[key] = no.astype(dtype, copy=False)
+            self.layout[key] = layout
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in [*self.obs.values(), *self.next_obs.values(), self.actions, self.rewards]))
+
+    def _observations(self, index: np.ndarray, next_obs: bool) -> dict[Hashable, np.ndarray]:
+        out: dict[Hashable, np.ndarray] = {}
+        for key, (k, transpose) in self.layout.items():
+            frames = self.obs[key]
+            if k == 1:
+                value = (self.next_obs[key] if next_obs else frames)[index]
+            else:
+                ids = index[:, None] + np.arange(-k + 1, 1)
+                window = frames[np.maximum(ids, 0)]  # (batch, k, *frame)
+                pad = ids < self.episode_start[index][:, None]
+                if pad.any():
+                    window[pad] = 0
+                if next_obs:
+                    window = np.concatenate([window[:, 1:], self.next_obs[key][index][:, None]], axis=1)
+                window = np.moveaxis(window, 1, -2)  # (batch, ..., k, channels): VecFrameStack's order, oldest first
+                value = window.reshape(*window.shape[:-2], k * window.shape[-1])
+            if transpose:
+                value = np.ascontiguousarray(np.moveaxis(value, -1, 1))
+            out[key] = value
+        return out
+
+    def gather(self, index: np.ndarray, n_step: int, gamma: float) -> dict[str, Any]:
+        """The transitions ``index`` in the layout of :meth:`PrioritizedReplayBuffer._gather`."""
+        data: dict[str, Any] = {
+            "obs": self._observations(index, next_obs=False),
+            "next_obs": self._observations(index, next_obs=True),
+            "actions": self.actions[index],
+            "rewards": self.rewards[index],
+            "dones": self.dones[index].astype(np.float32),
+        }
+        if n_step > 1:
+            data.update(
+                n_rewards=self.n_returns[index],
+                n_next_obs=self._observations(self.n_last[index], next_obs=True),
+                n_dones=self.n_dones[index],
+                n_discounts=self.n_discounts[index],
+            )
+        return data
