@@ -18,10 +18,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from typing import Any
@@ -39,7 +37,7 @@ from sb3_branching.common.wrappers import DiscretizeActions
 from sb3_branching.envs.vizdoom import DoomNavigateExpert
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from demonstrations import evaluate, summarise  # the BPPO benchmark's evaluation helpers
+from demonstrations import evaluate, run_comparison  # the BPPO benchmark's helpers
 
 ENV_ID = "sb3_branching/DoomNavigateDense-v0"
 BINS = [-10.0, 0.0, 10.0]
@@ -143,32 +141,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
 
-    with tempfile.TemporaryDirectory() as data_dir:
-        demos, record_time = record(args, data_dir)
-    print(f"{args.env}: {demos} recorded and loaded in {record_time:.1f} s")
-    results = []
-    for seed in args.seeds:
-        start = time.perf_counter()
-        results.append(run_seed(seed, demos, args))
-        r = results[-1]
-        print(
-            f"seed {seed} ({time.perf_counter() - start:.0f} s): "
-            + "  ".join(f"{m} {v['return']:.1f} ({100 * v['success']:.0f}%)" for m, v in r.items()),
-            flush=True,
-        )
-    summary = summarise(results)
-    print(f"\n{len(args.seeds)} seeds, {args.eval_episodes} eval episodes each, {args.steps} env steps for BDQ/BDQ_DEMO, "
-          f"{args.pretrain_steps} pretraining steps")  # fmt: skip
-    print(f"{'method':>10} | {'return':>15} | {'success':>13} | {'env steps':>9} | {'wall s':>12}")
-    for method, s in summary.items():
-        print(
-            f"{method:>10} | {s['return_mean']:6.1f} +- {s['return_std']:5.1f} | "
-            f"{100 * s['success_mean']:4.0f}% +- {100 * s['success_std']:3.0f}% | {s['env_steps_mean']:>9.0f} | "
-            f"{s['wall_s_mean']:5.0f} +- {s['wall_s_std']:4.0f}"
-        )
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"args": vars(args), "per_seed": results, "summary": summary}, f, indent=2)
+    run_comparison(args, record, run_seed, f"{args.steps} env steps for BDQ/BDQ_DEMO, {args.pretrain_steps} pretraining steps")
 
 
 if __name__ == "__main__":

@@ -179,20 +179,36 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
 
+    run_comparison(args, record, run_seed, f"{args.steps} env steps for BPPO/BPPO_DEMO")
+
+
+def run_comparison(
+    args: argparse.Namespace,
+    record_fn: Callable[[argparse.Namespace, str], tuple[Demonstrations, float]],
+    run_seed_fn: Callable[[int, Demonstrations, argparse.Namespace], dict[str, dict[str, float]]],
+    setting: str,
+) -> dict[str, dict[str, float]]:
+    """
+    Record the demonstrations once, run every seed, print the mean +- std table (every seed's figures too) and
+    write ``--json``: the driver shared by the BPPO and BDQ demonstration benchmarks.
+
+    :param args: parsed arguments (``seeds``, ``eval_episodes``, ``json`` and what the functions need)
+    :param record_fn: records and loads the demonstrations into a temporary folder
+    :param run_seed_fn: trains and evaluates every method for one seed
+    :param setting: a description of the budget for the table header
+    :return: the summary per method
+    """
     with tempfile.TemporaryDirectory() as data_dir:
-        demos, record_time = record(args, data_dir)
+        demos, record_time = record_fn(args, data_dir)
     print(f"{args.env}: {demos} recorded and loaded in {record_time:.1f} s")
     results = []
     for seed in args.seeds:
         start = time.perf_counter()
-        results.append(run_seed(seed, demos, args))
-        r = results[-1]
-        print(
-            f"seed {seed} ({time.perf_counter() - start:.0f} s): "
-            + "  ".join(f"{m} {v['return']:.1f} ({100 * v['success']:.0f}%)" for m, v in r.items())
-        )
+        results.append(run_seed_fn(seed, demos, args))
+        line = "  ".join(f"{m} {v['return']:.1f} ({100 * v['success']:.0f}%)" for m, v in results[-1].items())
+        print(f"seed {seed} ({time.perf_counter() - start:.0f} s): {line}", flush=True)
     summary = summarise(results)
-    print(f"\n{len(args.seeds)} seeds, {args.eval_episodes} eval episodes each, {args.steps} env steps for BPPO/BPPO_DEMO")
+    print(f"\n{len(args.seeds)} seeds, {args.eval_episodes} eval episodes each, {setting}")
     print(f"{'method':>10} | {'return':>15} | {'success':>13} | {'env steps':>9} | {'wall s':>12}")
     for method, s in summary.items():
         wall = f"{s['wall_s_mean']:.0f} +- {s['wall_s_std']:.0f}" if "wall_s_mean" in s else "-"
@@ -204,6 +220,7 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "per_seed": results, "summary": summary}, f, indent=2)
+    return summary
 
 
 if __name__ == "__main__":

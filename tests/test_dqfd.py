@@ -325,7 +325,6 @@ def test_bdq_demo_beats_bdq_on_doom_navigation():
     import argparse
     import importlib.util
     import os
-    import tempfile
 
     path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "bdq_demonstrations.py")
     spec = importlib.util.spec_from_file_location("bdq_demonstrations", path)
@@ -334,8 +333,6 @@ def test_bdq_demo_beats_bdq_on_doom_navigation():
     args = argparse.Namespace(env=bench.ENV_ID, demo_episodes=20, expert_noise=0.0, pretrain_steps=1000, pretrain_lr=5e-4,
                               steps=10_000, buffer_size=50_000, learning_starts=500, learning_rate=2.5e-4, train_freq=8,
                               target_update=1000, exploration_fraction=0.5, initial_eps=0.01, final_eps=0.01,
-                              eval_episodes=5)  # fmt: skip
-    with tempfile.TemporaryDirectory() as data_dir:
-        demos, _ = bench.record(args, data_dir)
-    summary = bench.summarise([bench.run_seed(seed, demos, args) for seed in (0, 1, 2)])
+                              eval_episodes=5, seeds=[0, 1, 2], json=None)  # fmt: skip
+    summary = bench.run_comparison(args, bench.record, bench.run_seed, "slow test")
     assert summary["bdq_demo"]["return_mean"] > summary["bdq"]["return_mean"], summary
