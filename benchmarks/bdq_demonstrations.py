@@ -32,12 +32,12 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import HybridActionWrapper
 from sb3_branching.bdq import BDQ
-from sb3_branching.common.demonstrations import Demonstrations, load_demonstrations, record_demonstrations
+from sb3_branching.common.demonstrations import Demonstrations
 from sb3_branching.common.wrappers import DiscretizeActions
-from sb3_branching.envs.vizdoom import DoomNavigateExpert
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from demonstrations import evaluate, run_comparison  # the BPPO benchmark's helpers
+from demonstrations import record as record_through
 
 ENV_ID = "sb3_branching/DoomNavigateDense-v0"
 BINS = [-10.0, 0.0, 10.0]
@@ -69,14 +69,8 @@ def new_model(env: gym.Env, seed: int, args: argparse.Namespace, demos: Demonstr
 
 
 def record(args: argparse.Namespace, out_dir: str) -> tuple[Demonstrations, float]:
-    env = make_env(args.env)
-    start = time.perf_counter()
-    expert = DoomNavigateExpert(noise=args.expert_noise, seed=1234)
-    base = env.env  # record native actions through HybridActionWrapper's env
-    record_demonstrations(base, expert, args.demo_episodes, out_dir, args.env.split("/")[-1], seed=1234, progress_bar=True)
-    demos = load_demonstrations(out_dir, args.env, env=env, progress_bar=True)
-    env.close()
-    return demos, time.perf_counter() - start
+    """The BPPO benchmark's recording, loaded back through this benchmark's DiscretizeActions env."""
+    return record_through(args, out_dir, make_env)
 
 
 def run_seed(seed: int, demos: Demonstrations, args: argparse.Namespace) -> dict[str, dict[str, float]]:

@@ -31,6 +31,7 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import BPPO, HybridActionWrapper
 from sb3_branching.common.demonstrations import Demonstrations, load_demonstrations, record_demonstrations
+from sb3_branching.common.wrappers import DiscretizeActions
 from sb3_branching.envs.vizdoom import DoomNavigateExpert
 from sb3_branching.ppo.callbacks import InterleavedBC
 
@@ -83,11 +84,16 @@ def new_model(env: gym.Env, seed: int, args: argparse.Namespace) -> BPPO:
     )
 
 
-def record(args: argparse.Namespace, out_dir: str) -> tuple[Demonstrations, float]:
-    env = make_env(args.env)
+def record(
+    args: argparse.Namespace, out_dir: str, make_env_fn: Callable[[str], gym.Env] = make_env
+) -> tuple[Demonstrations, float]:
+    """Record the scripted expert in MineRL's format and load it back through ``make_env_fn``'s wrappers."""
+    env = make_env_fn(args.env)
     start = time.perf_counter()
     expert = DoomNavigateExpert(noise=args.expert_noise, seed=1234)
-    record_demonstrations(env, expert, args.demo_episodes, out_dir, args.env.split("/")[-1], seed=1234, progress_bar=True)
+    # the expert acts in native actions: record through the HybridActionWrapper (inside any DiscretizeActions)
+    target = env.env if isinstance(env, DiscretizeActions) else env
+    record_demonstrations(target, expert, args.demo_episodes, out_dir, args.env.split("/")[-1], seed=1234, progress_bar=True)
     demos = load_demonstrations(out_dir, args.env, env=env, progress_bar=True)
     env.close()
     return demos, time.perf_counter() - start
