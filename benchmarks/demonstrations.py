@@ -31,6 +31,7 @@ from stable_baselines3.common.monitor import Monitor
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import BPPO, HybridActionWrapper
 from sb3_branching.common.demonstrations import Demonstrations, load_demonstrations, record_demonstrations
+from sb3_branching.common.evaluation import rollout_episodes
 from sb3_branching.common.wrappers import DiscretizeActions
 from sb3_branching.envs.vizdoom import DoomNavigateExpert
 from sb3_branching.ppo.callbacks import InterleavedBC
@@ -52,21 +53,12 @@ def evaluate(act: Callable[[Any], np.ndarray], env: gym.Env, n_episodes: int, se
     :param n_episodes: episodes
     :param seed: seed of the first reset
     """
-    returns, successes, steps = [], [], 0
-    obs, _ = env.reset(seed=seed)
-    for episode in range(n_episodes):
-        if episode:
-            obs, _ = env.reset()
-        total = 0.0
-        while True:
-            obs, reward, terminated, truncated, info = env.step(act(obs))
-            total += float(reward)
-            steps += 1
-            if terminated or truncated:
-                break
-        returns.append(total)
-        successes.append(bool(info.get("is_success", False)))
-    return {"return": float(np.mean(returns)), "success": float(np.mean(successes)), "steps": steps}
+    episodes = rollout_episodes(env, act, n_episodes, seed)
+    return {
+        "return": float(episodes["r"].mean()),
+        "success": float(episodes["is_success"].mean()),
+        "steps": int(episodes["l"].sum()),
+    }
 
 
 def new_model(env: gym.Env, seed: int, args: argparse.Namespace) -> BPPO:

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 import sb3_branching  # noqa: F401  (registers the ids)
+from sb3_branching.common.evaluation import rollout_episodes
 from sb3_branching.envs.vizdoom import DoomNavigateExpert
 
 
@@ -30,24 +31,10 @@ def run_episodes(env: gym.Env, policy: Callable[[gym.Env], Any], n_episodes: int
     :param seed: seed of the first reset
     :return: success rate, mean/std/min/max return, mean length and environment steps per second
     """
-    returns, lengths, successes = [], [], []
-    steps, start = 0, time.perf_counter()
-    env.reset(seed=seed)
-    for episode in range(n_episodes):
-        if episode > 0:
-            env.reset()
-        total, length = 0.0, 0
-        while True:
-            _, reward, terminated, truncated, info = env.step(policy(env))
-            total += float(reward)
-            length += 1
-            if terminated or truncated:
-                break
-        returns.append(total)
-        lengths.append(length)
-        successes.append(bool(info.get("is_success", False)))
-        steps += length
+    start = time.perf_counter()
+    episodes = rollout_episodes(env, lambda _obs: policy(env), n_episodes, seed)
     elapsed = time.perf_counter() - start
+    returns, lengths, successes, steps = episodes["r"], episodes["l"], episodes["is_success"], int(episodes["l"].sum())
     r = np.asarray(returns)
     return {
         "episodes": n_episodes,

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import glob
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,6 +38,7 @@ __all__ = [
     "plot_reduced_comparison",
     "plot_test_results",
     "plot_training_curves",
+    "rollout_episodes",
     "run_statistics",
     "write_report",
 ]
@@ -143,6 +144,36 @@ def load_episodes(path: str, recursive: bool = False) -> pd.DataFrame:
     df = pd.concat(frames, ignore_index=True).sort_values("t", kind="stable").reset_index(drop=True)
     df["timesteps"] = df["l"].cumsum()
     return df
+
+
+def rollout_episodes(env: Any, act: Callable[[Any], Any], n_episodes: int, seed: int | None = None) -> pd.DataFrame:
+    """
+    Play ``act(obs) -> action`` in a single (non-vectorised) gymnasium env for ``n_episodes`` episodes: the
+    loop behind scripted-policy and callable evaluations (use :func:`evaluate_episodes` for SB3 models).
+
+    :param env: a gymnasium env
+    :param act: the next action for an observation (a scripted expert can ignore it and read the env)
+    :param n_episodes: number of episodes
+    :param seed: seed of the first reset (later resets continue its random stream)
+    :return: ``DataFrame`` with ``r``, ``l``, ``is_success`` (``info["is_success"]`` at the last step, else False)
+    """
+    if int(n_episodes) < 1:
+        raise ValueError(f"rollout_episodes: n_episodes must be >= 1, got {n_episodes}")
+    rewards, lengths, successes = [], [], []
+    obs, _ = env.reset(seed=seed)
+    for episode in range(int(n_episodes)):
+        if episode:
+            obs, _ = env.reset()
+        total, length, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(act(obs))
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        rewards.append(total)
+        lengths.append(length)
+        successes.append(float(bool(info.get("is_success", False))))
+    return pd.DataFrame({"r": rewards, "l": lengths, "is_success": successes})
 
 
 def evaluate_episodes(model: Any, env: Any, n_episodes: int = 50, deterministic: bool = True) -> pd.DataFrame:
