@@ -16,26 +16,12 @@ import time
 from typing import Any, Callable
 
 import gymnasium as gym
-import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import PPO
 
-from sb3_branching import BPPO, BranchingPolicy, HybridActionWrapper
+from sb3_branching import BPPO, BranchingPolicy, ContinuousRelaxation, HybridActionWrapper
 from sb3_branching.common.torch_layers import BranchingCombinedExtractor
 from sb3_branching.envs.toy import HybridTargetEnv
-
-
-class ContinuousRelaxation(gym.ActionWrapper):
-    """Presents a HybridBox as a plain Box: stock SB3 then models every coordinate with a Gaussian."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        box = env.action_space
-        self.action_space = spaces.Box(box.low, box.high, dtype=np.float32)
-
-    def action(self, action: np.ndarray) -> np.ndarray:
-        return action
 
 
 def make_env(obs_mode: str, relaxed: bool) -> gym.Env:

@@ -8,7 +8,7 @@
 # BDQ_DEMO (4.3.2, DQfD): pretraining 50,000 steps (the LearnFromDemonstrations callback stores the demonstrations in
 # the replay buffer and pretrains); DQfD loss weights as BDQ keyword arguments: lambda_n (l1) = 0, lambda_margin
 # (l2) = 1, l2_coef (l3) = 1e-5, margin 0.8, n_step 10, demo_priority_eps 0.01, agent_priority_eps 1e-4.
-# Doom and toy entries: UNTUNED starting points.
+# Doom entries: the values of the experiments in benchmarks/RESULTS.md; the toy entry is for tests.
 
 sb3_branching/HybridTarget-v0:
   n_timesteps: 5000
@@ -27,7 +27,9 @@ sb3_branching/HybridTarget-v0:
   exploration_fraction: 0.3
   exploration_final_eps: 0.05
 
-# --- ViZDoom (untuned) ------------------------------------------------------------------------------------------------
+# --- ViZDoom ---------------------------------------------------------------------------------------------------------
+# The entries benchmarks/experiments.py runs (results: benchmarks/RESULTS.md): the thesis' BDQ values scaled to a
+# 50,000-transition buffer; demo variants: DQfD with its exploration epsilon 0.01 and a 1000-step pretraining.
 sb3_branching/DoomNavigateDense-v0: &doom
   n_timesteps: 200000
   policy: MultiInputPolicy
@@ -43,22 +45,22 @@ sb3_branching/DoomNavigateDense-v0: &doom
   batch_size: 32
   learning_rate: !!float 2.5e-4
   gamma: 0.99
-  train_freq: 4
+  train_freq: 8             # one gradient step per 8 env steps: what fits the CPU budget
   target_update_interval: 1000
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
 "sb3_branching/DoomNavigateDense-v0:reduced": &doom-reduced
   <<: *doom
-  env_wrapper:
+  env_wrapper: &doom-reduced-wrappers
     - sb3_branching.envs.minerl.ReduceActionDims
     - sb3_branching.HybridActionWrapper
     - sb3_branching.common.wrappers.DiscretizeActions:
         bins: [-10, 0, 10]
 
-"sb3_branching/DoomNavigateDense-v0:demo":
+"sb3_branching/DoomNavigateDense-v0:demo": &doom-demo
   <<: *doom
-  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
+  # DQfD (thesis 4.3.2; n_step, margin and epsilon 0.01 from Hester et al. 2018)
   n_step: 10
   lambda_n: 0.0
   lambda_margin: 1.0
@@ -66,32 +68,48 @@ sb3_branching/DoomNavigateDense-v0: &doom
   margin: 0.8
   demo_priority_eps: 0.01
   agent_priority_eps: !!float 1e-4
-  callback: &doom-demo
+  exploration_initial_eps: 0.01
+  exploration_final_eps: 0.01
+  callback: &doom-demo-navigate
     - sb3_branching.cli.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
         env_name: DoomNavigateDense-v0
-        pretrain_steps: 5000      # DQfD pretraining phase
+        pretrain_steps: 1000      # DQfD pretraining phase
         batch_size: 32
         every_episodes: 0         # DQfD keeps the demonstrations in the replay buffer instead
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
-  <<: *doom-reduced
-  # DQfD (thesis 4.3.2; n_step and margin from Hester et al. 2018)
-  n_step: 10
-  lambda_n: 0.0
-  lambda_margin: 1.0
-  l2_coef: !!float 1e-5
-  margin: 0.8
-  demo_priority_eps: 0.01
-  agent_priority_eps: !!float 1e-4
-  callback: *doom-demo
+  <<: *doom-demo
+  env_wrapper: *doom-reduced-wrappers
 
 sb3_branching/DoomNavigate-v0:
   <<: *doom
 
-sb3_branching/DoomAttack-v0:
+"sb3_branching/DoomNavigate-v0:demo":
+  <<: *doom-demo
+
+sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom
   monitor_kwargs: "dict()"
+
+"sb3_branching/DoomAttack-v0:reduced":
+  <<: *doom-attack
+  env_wrapper: *doom-reduced-wrappers
+
+"sb3_branching/DoomAttack-v0:demo": &doom-attack-demo
+  <<: *doom-demo
+  monitor_kwargs: "dict()"
+  callback:
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: DoomAttack-v0
+        pretrain_steps: 1000
+        batch_size: 32
+        every_episodes: 0
+
+"sb3_branching/DoomAttack-v0:demo-reduced":
+  <<: *doom-attack-demo
+  env_wrapper: *doom-reduced-wrappers
 
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
 sb3_branching/MineRLNavigateDense-v0: &minerl

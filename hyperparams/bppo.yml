@@ -6,7 +6,7 @@
 # gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
 # env), Gaussian std fixed at 1, pretraining M = 50,000 steps, c = 2, m = 500. Not in the thesis (our choice):
 # n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps.
-# Doom entries: UNTUNED starting points (not measured beyond smoke runs); the toy entry is for tests and demos.
+# Doom entries: the values the experiments in benchmarks/RESULTS.md ran with; the toy entry is for tests and demos.
 
 sb3_branching/HybridTarget-v0:
   n_timesteps: 20000
@@ -22,7 +22,11 @@ sb3_branching/HybridTarget-v0:
   gamma: 0.9
   ent_coef: 0.0
 
-# --- ViZDoom (untuned) ------------------------------------------------------------------------------------------------
+# --- ViZDoom ---------------------------------------------------------------------------------------------------------
+# The entries the experiments of benchmarks/experiments.py run (results: benchmarks/RESULTS.md). The thesis values,
+# except: learned Gaussian std (the "fixed-std" variant is the thesis' std 1), and for the demo variants a shorter
+# pretraining (M = 1000) and lighter interleaving (c = 8, m = 50) because Doom episodes are 50-525 steps long
+# (MineRL's are thousands: c = 2, m = 500 would spend most of the time in behaviour cloning here).
 sb3_branching/DoomNavigateDense-v0: &doom-navigate
   n_timesteps: 200000
   policy: MultiInputPolicy
@@ -45,41 +49,64 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
     - sb3_branching.envs.minerl.ReduceActionDims
     - sb3_branching.HybridActionWrapper
 
-# demonstrations recorded with examples/record_demonstrations.py (the scripted DoomNavigateExpert)
+# ablations (thesis 4.2.2): one joint clipped ratio instead of the mean of per-branch losses; std fixed at 1
+"sb3_branching/DoomNavigateDense-v0:joint":
+  <<: *doom-navigate
+  branch_loss: joint
+
+"sb3_branching/DoomNavigateDense-v0:fixed-std":
+  <<: *doom-navigate
+  policy_kwargs: "dict(fixed_std=1.0)"
+
+# demonstrations: benchmarks/experiments.py records them with the scripted DoomNavigateExpert
+# (or examples/record_demonstrations.py); pass the folder with --demos DIR
 "sb3_branching/DoomNavigateDense-v0:demo":
   <<: *doom-navigate
-  callback:
+  callback: &doom-navigate-demo
     - sb3_branching.cli.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
         env_name: DoomNavigateDense-v0
-        pretrain_steps: 5000      # M
+        pretrain_steps: 1000      # M
         batch_size: 64
-        every_episodes: 2         # c
-        gradient_steps: 100       # m
+        every_episodes: 8         # c
+        gradient_steps: 50        # m
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
   <<: *doom-navigate-reduced
-  callback:
-    - sb3_branching.cli.LearnFromDemonstrations:
-        data_dir: null
-        env_name: DoomNavigateDense-v0
-        pretrain_steps: 5000
-        batch_size: 64
-        every_episodes: 2
-        gradient_steps: 100
+  callback: *doom-navigate-demo
 
 sb3_branching/DoomNavigate-v0:
   <<: *doom-navigate
+
+"sb3_branching/DoomNavigate-v0:demo":
+  <<: *doom-navigate
+  callback: *doom-navigate-demo
 
 sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom-navigate
   monitor_kwargs: "dict()"
 
-"sb3_branching/DoomAttack-v0:reduced":
+"sb3_branching/DoomAttack-v0:reduced": &doom-attack-reduced
   <<: *doom-attack
   env_wrapper:
     - sb3_branching.envs.minerl.ReduceActionDims
     - sb3_branching.HybridActionWrapper
+
+# demonstrations of the scripted DoomAttackExpert (benchmarks/experiments.py records them)
+"sb3_branching/DoomAttack-v0:demo":
+  <<: *doom-attack
+  callback: &doom-attack-demo
+    - sb3_branching.cli.LearnFromDemonstrations:
+        data_dir: null
+        env_name: DoomAttack-v0
+        pretrain_steps: 1000
+        batch_size: 64
+        every_episodes: 8
+        gradient_steps: 50
+
+"sb3_branching/DoomAttack-v0:demo-reduced":
+  <<: *doom-attack-reduced
+  callback: *doom-attack-demo
 
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
 sb3_branching/MineRLNavigateDense-v0: &minerl

@@ -38,12 +38,29 @@ sb3_branching/DoomNavigateDense-v0: &doom
     - sb3_branching.envs.minerl.ReduceActionDims
     - sb3_branching.HybridActionWrapper
 
+# The stock reference of the experiments (benchmarks/experiments.py): PPO("MultiInputPolicy") with SB3's defaults
+# (NatureCNN + 64-64) on the all-continuous relaxation (one diagonal Gaussian over all 10 coordinates; the
+# HybridActionWrapper rounds the button coordinates)
+"sb3_branching/DoomNavigateDense-v0:relaxed":
+  <<: *doom
+  policy: MultiInputPolicy
+  env_wrapper:
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.ContinuousRelaxation
+
 sb3_branching/DoomNavigate-v0:
   <<: *doom
 
-sb3_branching/DoomAttack-v0:
+sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom
   monitor_kwargs: "dict()"
+
+"sb3_branching/DoomAttack-v0:relaxed":
+  <<: *doom-attack
+  policy: MultiInputPolicy
+  env_wrapper:
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.ContinuousRelaxation
 
 sb3_branching/MineRLNavigateDense-v0: &minerl
   n_timesteps: !!float 1e6

@@ -15,6 +15,7 @@ from sb3_branching.common.demonstrations import (
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import HybridBox
 from sb3_branching.common.wrappers import (
+    ContinuousRelaxation,
     DiscretizeActions,
     EnvRestartError,
     EnvTimeoutError,
@@ -31,6 +32,7 @@ __all__ = [
     "BPPO",
     "BranchingPolicy",
     "BranchingQPolicy",
+    "ContinuousRelaxation",
     "DatasetError",
     "Demonstrations",
     "DiscretizeActions",

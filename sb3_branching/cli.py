@@ -30,8 +30,10 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+import numpy as np
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 __all__ = [
     "ALGORITHM_STATUS",
@@ -479,12 +481,34 @@ def _test_name(env_id: str, env_kwargs: dict[str, Any] | None) -> str:
     return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)
 
 
+class _EpisodeLimit(VecEnvWrapper):
+    """Ends rl-zoo3's enjoy loop (which stops on ``KeyboardInterrupt``) at the first step after ``n_episodes`` episodes."""
+
+    def __init__(self, venv: VecEnv, n_episodes: int):
+        super().__init__(venv)
+        self.n_episodes = int(n_episodes)
+        self.finished = 0
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        if self.finished >= self.n_episodes:
+            raise KeyboardInterrupt  # the zoo's loop catches it, prints its statistics and closes the env
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.finished += int(np.sum(dones))
+        return obs, rewards, dones, infos
+
+
 @contextlib.contextmanager
-def _enjoy_patches(algo: str) -> Iterator[None]:
+def _enjoy_patches(algo: str, n_episodes: int | None = None) -> Iterator[None]:
     """
-    Two small patches of rl-zoo3's enjoy: the test ``Monitor`` gets the training config's ``monitor_kwargs`` (so
-    that ``is_success`` is logged), and off-policy algorithms of this package load with a 1-transition buffer (the
-    zoo does that only for its own off-policy algorithms).
+    Small patches of rl-zoo3's enjoy: the test ``Monitor`` gets the training config's ``monitor_kwargs`` (so that
+    ``is_success`` is logged), off-policy algorithms of this package load with a 1-transition buffer (the zoo does
+    that only for its own off-policy algorithms), and with ``n_episodes`` the loop stops after that many episodes.
     """
     import rl_zoo3
     import rl_zoo3.enjoy
@@ -501,9 +525,10 @@ def _enjoy_patches(algo: str) -> Iterator[None]:
         if monitor_kwargs:
             rl_zoo3.utils.make_vec_env = functools.partial(original_make, monitor_kwargs=monitor_kwargs)
         try:
-            return original_create(*args, hyperparams=hyperparams, **kwargs)
+            venv = original_create(*args, hyperparams=hyperparams, **kwargs)
         finally:
             rl_zoo3.utils.make_vec_env = original_make
+        return venv if n_episodes is None else _EpisodeLimit(venv, n_episodes)
 
     rl_zoo3.enjoy.create_test_env = create_test_env
     if original_algo is not None and algo == "bdq":
@@ -540,13 +565,18 @@ def enjoy(argv: Sequence[str] | None = None) -> str | None:
     ours = argparse.ArgumentParser(prog=f"{PROG} enjoy", add_help=False, allow_abbrev=False)
     ours.add_argument("--test-name", default=None)
     ours.add_argument("--render", action="store_true")
+    ours.add_argument("--episodes", type=int, default=None)
     extra, rest = ours.parse_known_args(argv)
+    if extra.episodes is not None and extra.episodes < 1:
+        raise CLIError(f"--episodes must be >= 1, got {extra.episodes}")
     register_algorithms()
     if "-h" in rest or "--help" in rest:
         print(
             f"{PROG} enjoy: rl-zoo3's enjoy with bppo/bdq registered; test episodes go to <run>/tests/<name>/.\n"
             "  --test-name NAME  name of the test log folder (default: env name + --env-kwargs)\n"
-            "  --render          render (the default here is --no-render)\n\nrl-zoo3 flags:"
+            "  --render          render (the default here is --no-render)\n"
+            "  --episodes N      play N episodes (rl-zoo3's -n counts steps; with --episodes, -n is a step cap)\n"
+            "\nrl-zoo3 flags:"
         )
         with _argv([f"{PROG} enjoy", "--help"]):
             rl_zoo3.enjoy.enjoy()
@@ -567,6 +597,8 @@ def enjoy(argv: Sequence[str] | None = None) -> str | None:
     )
     _check_algo(peek.algo)
     forwarded = list(rest)
+    if extra.episodes is not None and not {"-n", "--n-timesteps"} & set(forwarded):
+        forwarded += ["-n", str(10**9)]
     if not extra.render and "--no-render" not in forwarded:
         forwarded.append("--no-render")
     log_dir = None
@@ -587,7 +619,7 @@ def enjoy(argv: Sequence[str] | None = None) -> str | None:
             log_dir = os.path.join(log_path, "tests", extra.test_name or _test_name(peek.env, peek.env_kwargs))
             os.makedirs(log_dir, exist_ok=True)
             forwarded += ["--reward-log", log_dir]
-    with _enjoy_patches(peek.algo), _argv([f"{PROG} enjoy", *forwarded]):
+    with _enjoy_patches(peek.algo, extra.episodes), _argv([f"{PROG} enjoy", *forwarded]):
         rl_zoo3.enjoy.enjoy()
     if log_dir is not None:
         print(f"Test episodes logged to {log_dir}")

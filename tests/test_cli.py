@@ -15,7 +15,7 @@ import sb3_branching  # noqa: F401
 from sb3_branching import cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-HYPERPARAMS = {algo: os.path.join(ROOT, "hyperparams", f"{algo}.yml") for algo in ("bppo", "ppo", "bdq")}
+HYPERPARAMS = {algo: os.path.join(ROOT, "hyperparams", f"{algo}.yml") for algo in ("bppo", "ppo", "bdq", "a2c")}
 STATUS = cli.register_algorithms()
 TOY = "sb3_branching/HybridTarget-v0"
 DOOM = "sb3_branching/DoomNavigateDense-v0"
@@ -63,7 +63,7 @@ def test_yaml_files_parse(algo: str) -> None:
 @pytest.mark.parametrize(("algo", "key"), _entries())
 def test_entry_arguments_are_valid(algo: str, key: str) -> None:
     """Every entry's constructor keywords exist (MineRL entries cannot build here: no Minecraft)."""
-    if algo not in STATUS and algo != "ppo":
+    if algo not in STATUS and algo not in ("ppo", "a2c"):
         pytest.skip(f"{algo} not registered")
     if STATUS.get(algo, "ok") != "ok":
         pytest.skip(STATUS[algo])
@@ -130,6 +130,12 @@ def test_train_enjoy_report_toy(tmp_path, monkeypatch) -> None:
     assert os.path.isfile(os.path.join(runs[0], "evaluations.npz"))
     log_dir = _run(["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "-n", "40", "--exp-id", "1"])
     assert log_dir == os.path.join(runs[0], "tests", "HybridTarget-v0")
+    from sb3_branching.common.evaluation import load_episodes
+
+    steps_logged = load_episodes(log_dir)
+    assert steps_logged["l"].sum() <= 40  # -n counts steps
+    log_dir = _run(["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "--exp-id", "2", "--episodes", "3"])
+    assert len(load_episodes(log_dir)) == 3  # --episodes counts episodes
     _run(["train", "--algo", "ppo", "--env", TOY, "-n", "128", "--seed", "3", "--eval-freq", "-1", "-f", "logs",
           "-params", "n_steps:64", "--verbose", "0"])  # fmt: skip
     result = _run(["report", "logs", "--out", "report", "--smooth", "5"])
@@ -182,7 +188,8 @@ def test_optimize_bppo(tmp_path, monkeypatch) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "--algo", "bppo", "--env", "sb3_branching/DoomAttack-v0", "--variant", "demo"], "DoomAttack-v0:demo'"),
+        (["train", "--algo", "bppo", "--env", "sb3_branching/DoomAttack-v0", "--variant", "nope"], "DoomAttack-v0:nope'"),
+        (["enjoy", "--algo", "bppo", "--env", TOY, "--episodes", "0"], "--episodes must be >= 1"),
         (["train", "--algo", "bppo", "--env", "CartPole-v1"], "no hyperparameter entry 'CartPole-v1'"),
         (["train", "--algo", "bppo", "--env", "sb3_branching/Nope-v0"], "--env sb3_branching/Nope-v0"),
         (["train", "--algo", "nope", "--env", TOY], "--algo nope"),
@@ -209,8 +216,8 @@ def test_demos_need_a_demo_entry(tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)
     (tmp_path / "data").mkdir()
     with pytest.raises(SystemExit):
-        _run(["train", "--algo", "bppo", "--env", "sb3_branching/DoomAttack-v0", "--demos", "data"])
-    assert "no hyperparameter entry 'sb3_branching/DoomAttack-v0:demo'" in capsys.readouterr().err
+        _run(["train", "--algo", "bppo", "--env", TOY, "--demos", "data"])
+    assert f"no hyperparameter entry '{TOY}:demo'" in capsys.readouterr().err
     conf = tmp_path / "c.yml"
     entry = {"n_timesteps": 10, "policy": "MlpPolicy"}
     conf.write_text(yaml.safe_dump({TOY: entry, f"{TOY}:x": entry}))
@@ -223,7 +230,7 @@ def test_resolve_puts_demos_into_the_callback(tmp_path) -> None:
     key, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo", demos=str(tmp_path))
     assert key == f"{DOOM}:demo"
     (kwargs,) = cli._find_demo_callbacks(entry)
-    assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] > 0 and kwargs["every_episodes"] == 2
+    assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] > 0 and kwargs["every_episodes"] == 8
     # the file itself is not modified, and the plain entry has no callback
     _, plain = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM)
     assert "callback" not in plain

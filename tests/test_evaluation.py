@@ -72,6 +72,28 @@ def _zoo_run(root: str, algo: str, n: int, seed: int, rewards, demo: bool = Fals
     return run
 
 
+@pytest.mark.parametrize(
+    ("algo", "extra", "model"),
+    [
+        ("ppo", {"env_wrapper": ["sb3_branching.HybridActionWrapper", "sb3_branching.ContinuousRelaxation"]}, "PPO_RELAXED"),
+        ("a2c", {"policy": "sb3_branching.BranchingPolicy"}, "A2C"),
+        ("bppo", {"branch_loss": "joint"}, "BPPO (joint loss)"),
+        ("bppo", {"branch_loss": "mean", "policy_kwargs": "dict(fixed_std=1.0)"}, "BPPO (fixed std)"),
+        ("bppo", {"branch_loss": "mean"}, "BPPO"),
+    ],
+)
+def test_model_names_from_saved_hyperparameters(tmp_path, algo: str, extra: dict, model: str) -> None:
+    run = _zoo_run(str(tmp_path), algo, 1, 0, [1.0, 2.0])
+    config_path = os.path.join(run, ENV.replace("/", "-"), "config.yml")
+    with open(config_path) as fh:
+        config = yaml.load(fh, Loader=yaml.UnsafeLoader)
+    config.update(extra)
+    with open(config_path, "w") as fh:
+        yaml.dump(config, fh)
+    (found,) = ev.find_runs([run])
+    assert found.model == model
+
+
 def test_load_episodes_merges_envs_in_time_order(tmp_path) -> None:
     _write_monitor(str(tmp_path / "0.monitor.csv"), [1.0, 3.0], [5, 5], t0=0.0)
     _write_monitor(str(tmp_path / "1.monitor.csv"), [2.0], [7], t0=0.5)

@@ -16,7 +16,14 @@ from gymnasium import spaces
 
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import BranchingPolicy, HybridActionWrapper
-from sb3_branching.envs.vizdoom import ACTION_KEYS, DoomAttackEnv, DoomNavigateEnv, DoomNavigateExpert, noop_action
+from sb3_branching.envs.vizdoom import (
+    ACTION_KEYS,
+    DoomAttackEnv,
+    DoomAttackExpert,
+    DoomNavigateEnv,
+    DoomNavigateExpert,
+    noop_action,
+)
 
 requires_vizdoom = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None, reason="vizdoom is not installed")
 
@@ -342,6 +349,112 @@ def test_attack_terminates_on_death() -> None:
         env.close()
 
 
+def _attack_episodes(env: gym.Env, policy: Any, n_episodes: int, seed: int) -> tuple[list[int], list[int]]:
+    """Kills and attack presses of ``n_episodes`` episodes of ``policy(env)``, checking every action."""
+    kills, presses = [], []
+    env.reset(seed=seed)
+    for episode in range(n_episodes):
+        if episode:
+            env.reset()
+        pressed, previous = 0, 0
+        while True:
+            action = policy(env)
+            assert env.action_space.contains(action)
+            pressed += int(action["attack"])
+            if isinstance(policy, DoomAttackExpert):
+                assert not (action["attack"] and previous), "the expert holds attack (Doom re-fires with random spread)"
+                assert abs(float(action["direction"][0])) <= env.unwrapped.turn_limit
+            previous = int(action["attack"])
+            _, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        kills.append(info["kills"])
+        presses.append(pressed)
+    return kills, presses
+
+
+@requires_vizdoom
+def test_attack_expert_kills_many_more_than_random() -> None:
+    env = gym.make("sb3_branching/DoomAttack-v0", expert_info=True)
+    try:
+        expert_kills, expert_presses = _attack_episodes(env, DoomAttackExpert(seed=0), 5, seed=0)
+        env.action_space.seed(0)
+        random_kills, _ = _attack_episodes(env, lambda e: e.action_space.sample(), 5, seed=1)
+    finally:
+        env.close()
+    # measured (seed 0, 30 episodes): expert 26.0 +- 0.2 kills (all 26 bullets hit), random 2.0 +- 1.3 (max 6)
+    assert np.mean(expert_kills) >= 20.0
+    assert min(expert_kills) >= 15
+    assert np.mean(expert_kills) >= 3.0 * max(np.mean(random_kills), 1.0)
+    # one pistol shot per press, and each bullet kills on defend_the_center: few presses are wasted
+    assert sum(expert_kills) >= 0.9 * sum(expert_presses)
+
+
+@requires_vizdoom
+def test_attack_expert_needs_expert_info() -> None:
+    from sb3_branching.envs.toy import HybridTargetEnv
+
+    env = DoomAttackEnv()  # never reset: the check comes first
+    with pytest.raises(ValueError, match="expert_info=True"):
+        DoomAttackExpert()(env)
+    with pytest.raises(TypeError, match="DoomAttackEnv"):
+        DoomAttackExpert()(HybridTargetEnv())
+    env = DoomAttackEnv(expert_info=True)
+    with pytest.raises(TypeError, match="reset"):
+        DoomAttackExpert()(env)
+
+
+@requires_vizdoom
+def test_attack_expert_info_does_not_change_the_game() -> None:
+    runs = []
+    for expert_info in (False, True):
+        env = DoomAttackEnv(expert_info=expert_info)
+        env.action_space.seed(0)
+        try:
+            obs, _ = env.reset(seed=5)
+            frames, rewards = [obs["pov"]], []
+            for _ in range(60):
+                obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+                frames.append(obs["pov"])
+                rewards.append(reward)
+                assert not (terminated or truncated)
+            if expert_info:
+                names = {obj.name for obj in env.objects}
+                assert {"MarineChainsawVzd", "Demon"} <= names
+                assert env.variable("ATTACK_READY") in (0.0, 1.0)
+            else:
+                assert env.objects == []
+        finally:
+            env.close()
+        runs.append((np.stack(frames), rewards))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+
+
+@requires_vizdoom
+def test_attack_expert_deterministic_under_seed() -> None:
+    runs = []
+    for _ in range(2):
+        env = HybridActionWrapper(gym.make("sb3_branching/DoomAttack-v0", expert_info=True))
+        expert = DoomAttackExpert(noise=0.2, seed=3)
+        actions, rewards = [], []
+        try:
+            env.reset(seed=7)
+            for _ in range(150):
+                action = expert(env)  # a native action, through the wrapper's base env
+                actions.append(np.concatenate([np.ravel(action[key]).astype(np.float64) for key in ACTION_KEYS]))
+                _, reward, terminated, truncated, _ = env.unwrapped.step(action)
+                rewards.append(reward)
+                if terminated or truncated:
+                    break
+        finally:
+            env.close()
+        runs.append((np.stack(actions), rewards))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    assert sum(runs[0][1]) >= 3.0
+
+
 @requires_vizdoom
 def test_configurable_frame_skip_and_resolution() -> None:
     env = DoomNavigateEnv(frame_skip=2, resolution=(320, 240), image_size=48, turn_limit=5.0, render_mode="rgb_array")
@@ -464,3 +577,27 @@ def test_discretize_actions_for_bdq(reduced: bool) -> None:
         env.step(action)
     finally:
         env.close()
+
+
+@requires_vizdoom
+def test_record_attack_demonstrations(tmp_path: Any) -> None:
+    pytest.importorskip("av")
+    from sb3_branching.common.demonstrations import load_demonstrations, record_demonstrations
+
+    env = HybridActionWrapper(gym.make("sb3_branching/DoomAttack-v0", expert_info=True))
+    try:
+        streams = record_demonstrations(env, DoomAttackExpert(seed=0), 1, tmp_path, "DoomAttack-v0", seed=0)
+        demos = load_demonstrations(tmp_path, "DoomAttack-v0", env=env)
+        # the same episode again, counting the kills
+        expert = DoomAttackExpert(seed=0)
+        env.reset(seed=0)
+        while True:
+            _, _, terminated, truncated, info = env.unwrapped.step(expert(env))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert len(streams) == 1 and demos.n_episodes == 1
+    assert demos.observations["pov"].shape[1:] == (64, 64, 3)
+    assert demos.actions.shape[1] == env.action_space.shape[0]
+    assert demos.rewards.sum() == info["kills"] >= 20

@@ -234,3 +234,19 @@ def test_check_env_passes_on_wrapped_env(name):
 def test_check_env_on_toy_tasks():
     check_env(HybridActionWrapper(HybridTargetEnv()), warn=False)
     check_env(HybridActionWrapper(HybridTargetEnv(obs_mode="dict")), warn=False)
+
+
+def test_continuous_relaxation_is_a_plain_box_with_the_same_bounds():
+    from sb3_branching import ContinuousRelaxation
+
+    hybrid = HybridActionWrapper(HybridTargetEnv())
+    env = ContinuousRelaxation(hybrid)
+    assert type(env.action_space) is spaces.Box and not isinstance(env.action_space, HybridBox)
+    np.testing.assert_array_equal(env.action_space.low, hybrid.action_space.low)
+    np.testing.assert_array_equal(env.action_space.high, hybrid.action_space.high)
+    env.reset(seed=0)
+    action = env.action_space.sample()
+    assert np.array_equal(env.action(action), action)  # passed through; the HybridActionWrapper rounds
+    check_env(env, skip_render_check=True)
+    with pytest.raises(TypeError, match="HybridActionWrapper first"):
+        ContinuousRelaxation(HybridTargetEnv())

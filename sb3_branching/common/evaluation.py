@@ -260,6 +260,21 @@ def _names(value: Any) -> list[str]:
     return [getattr(value, "__name__", str(value))]
 
 
+def _model_suffix(config: dict[str, Any], wrappers: list[str]) -> str:
+    """
+    What sets a run apart from its algorithm's default model, from its saved hyperparameters: ``_RELAXED`` for the
+    all-continuous relaxation (``ContinuousRelaxation``), `` (joint loss)`` for ``branch_loss: joint``, `` (fixed
+    std)`` for a ``fixed_std`` policy keyword (the thesis ablations).
+    """
+    suffix = "_RELAXED" if "ContinuousRelaxation" in wrappers else ""
+    if str(config.get("branch_loss", "")) == "joint":
+        suffix += " (joint loss)"
+    policy_kwargs = config.get("policy_kwargs")
+    if "fixed_std" in (policy_kwargs if isinstance(policy_kwargs, dict) else str(policy_kwargs or "")):
+        suffix += " (fixed std)"
+    return suffix
+
+
 def _run_labels(run_dir: str) -> dict[str, Any]:
     """algo / env / seed / model / reduced of an rl-zoo3 run folder, from its saved config (or its path)."""
     config: dict[str, Any] = {}
@@ -276,7 +291,7 @@ def _run_labels(run_dir: str) -> dict[str, Any]:
     wrappers = [n.rsplit(".", 1)[-1] for n in _names(config.get("env_wrapper"))]
     callbacks = [n.rsplit(".", 1)[-1] for n in _names(config.get("callback"))]
     demo = any("Demonstration" in c or c == "InterleavedBC" for c in callbacks)
-    model = algo.upper() + ("_DEMO" if demo else "")
+    model = algo.upper() + ("_DEMO" if demo else "") + _model_suffix(config, wrappers)
     seed = args.get("seed")
     return {
         "algo": algo,

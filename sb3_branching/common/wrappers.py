@@ -17,6 +17,7 @@ from sb3_branching.common.spaces import HybridBox
 
 __all__ = [
     "ActionCodec",
+    "ContinuousRelaxation",
     "DiscretizeActions",
     "EnvRestartError",
     "EnvTimeoutError",
@@ -321,6 +322,31 @@ class HybridActionWrapper(gym.ActionWrapper):
 
     def action(self, action: np.ndarray) -> Any:
         return self.codec.decode(action)
+
+
+class ContinuousRelaxation(gym.ActionWrapper):
+    """
+    Presents a :class:`HybridBox` as a plain ``Box`` with the same bounds: the all-continuous relaxation that stock
+    SB3 policies (``PPO("MultiInputPolicy")``, SAC, ...) see as one diagonal Gaussian over every coordinate. Actions
+    pass through unchanged; :class:`HybridActionWrapper` (inside) rounds and clips the discrete coordinates. The
+    reference model of the thesis comparisons; put it outside ``HybridActionWrapper``.
+
+    :param env: an env whose action space is a :class:`HybridBox` (e.g. wrapped by :class:`HybridActionWrapper`)
+    :raises TypeError: when the action space is not a ``HybridBox``
+    """
+
+    def __init__(self, env: gym.Env):
+        if not isinstance(env.action_space, HybridBox):
+            raise TypeError(
+                f"ContinuousRelaxation expects a HybridBox action space (wrap the env with HybridActionWrapper first), "
+                f"got {env.action_space}"
+            )
+        super().__init__(env)
+        box = env.action_space
+        self.action_space = spaces.Box(box.low.copy(), box.high.copy(), dtype=np.float32)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        return action
 
 
 # --- RestartOnCrash -----------------------------------------------------------------------------------------------

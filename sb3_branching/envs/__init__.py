@@ -30,6 +30,6 @@ for _minerl_id in MINERL_ENV_IDS:
     _register(f"sb3_branching/{_minerl_id}", "sb3_branching.envs.minerl:make_minerl", kwargs={"env_id": _minerl_id})
 
 # --- ViZDoom (sb3_branching.envs.vizdoom imports vizdoom only when one of its envs is made) ---
-from sb3_branching.envs.vizdoom import DoomAttackEnv, DoomNavigateEnv, DoomNavigateExpert  # noqa: E402
+from sb3_branching.envs.vizdoom import DoomAttackEnv, DoomAttackExpert, DoomNavigateEnv, DoomNavigateExpert  # noqa: E402
 
-__all__ += ["DoomAttackEnv", "DoomNavigateEnv", "DoomNavigateExpert"]
+__all__ += ["DoomAttackEnv", "DoomAttackExpert", "DoomNavigateEnv", "DoomNavigateExpert"]

@@ -490,8 +490,7 @@ def _import_minerl(env_id: str) -> Any:
         module = importlib.import_module("minerl")
     except ImportError as exc:
         raise MineRLNotInstalledError(
-            f"{env_id} needs the `minerl` package (MineRL 0.3 or 0.4), which cannot be imported here ({exc}).\n"
-            + INSTALL_HINT
+            f"{env_id} needs the `minerl` package (MineRL 0.3 or 0.4), which cannot be imported here ({exc}).\n" + INSTALL_HINT
         ) from exc
     if getattr(module, "__file__", None) is None:  # a namespace package: some directory named "minerl" on sys.path
         locations = list(getattr(module, "__path__", []))
@@ -652,4 +651,3 @@ class ReduceActionDims(gym.ActionWrapper):
         for key in self.action_space.spaces:
             out[key] = values[key] if key in values else action[key]
         return out
-

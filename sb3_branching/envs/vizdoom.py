@@ -7,7 +7,7 @@ and measured without Minecraft.
   MineRL Navigate analog on vizdoom's ``my_way_home.wad`` maze.
 * :class:`DoomAttackEnv` (``sb3_branching/DoomAttack-v0``): the Treechop analog (reward for attacking) on
   ``defend_the_center.wad``.
-* :class:`DoomNavigateExpert`: a scripted expert for the navigation task (for demonstrations).
+* :class:`DoomNavigateExpert`, :class:`DoomAttackExpert`: scripted experts for the two tasks (for demonstrations).
 
 Every task builds its scenario with ``DoomGame`` API calls (no ``.cfg`` files): only the ``.wad`` maps shipped with
 vizdoom are used. vizdoom is imported lazily, so importing this module works without it.
@@ -30,6 +30,7 @@ from gymnasium import spaces
 __all__ = [
     "ACTION_KEYS",
     "DoomAttackEnv",
+    "DoomAttackExpert",
     "DoomHybridEnv",
     "DoomNavigateEnv",
     "DoomNavigateExpert",
@@ -620,19 +621,42 @@ class DoomAttackEnv(DoomHybridEnv):
     on dying. The episode terminates on death and is truncated after ``episode_timeout`` tics. ``info["kills"]``
     counts the kills of the episode.
 
+    With ``expert_info=True`` the game also reports its objects (ViZDoom's objects info: every actor's name, id
+    and position, monsters behind the player included), kept in :attr:`objects` after every step, and the
+    ``ATTACK_READY`` game variable (``variable("ATTACK_READY")``: 1 when the weapon can fire), for scripted experts
+    such as :class:`DoomAttackExpert`; the observation and the game stay the same. It costs about 2% of env speed.
+
     :param death_penalty: subtracted from the reward when the player dies
     :param wad: the map (default ``defend_the_center.wad``)
+    :param expert_info: enable ViZDoom's objects info (kept in :attr:`objects`) and the ``ATTACK_READY`` variable
+        (needed by :class:`DoomAttackExpert`)
     :param kwargs: passed to :class:`DoomHybridEnv`
     """
 
-    def __init__(self, death_penalty: float = 0.0, wad: str = "defend_the_center.wad", **kwargs: Any):
+    def __init__(
+        self, death_penalty: float = 0.0, wad: str = "defend_the_center.wad", expert_info: bool = False, **kwargs: Any
+    ):
         super().__init__(wad=wad, **kwargs)
         self.death_penalty = float(death_penalty)
+        self.expert_info = bool(expert_info)
         self.observation_space = spaces.Dict({"pov": self.pov_space})
+        #: with ``expert_info``: the ``vizdoom.Object`` list of the last state (``name``, ``id``, ``position_x``, ...)
+        self.objects: list[Any] = []
         self._kills = 0.0
 
     def _game_variables(self) -> list[str]:
-        return [*super()._game_variables(), "KILLCOUNT", "AMMO2"]
+        names = [*super()._game_variables(), "KILLCOUNT", "AMMO2"]
+        return [*names, "ATTACK_READY"] if self.expert_info else names
+
+    def _configure(self, game: Any, vzd: Any) -> None:
+        if self.expert_info:
+            game.set_objects_info_enabled(True)
+
+    def _read_state(self) -> Any:
+        state = super()._read_state()
+        if state is not None and self.expert_info:
+            self.objects = list(state.objects)
+        return state
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         self._new_episode(seed, options)
@@ -746,4 +770,134 @@ class DoomNavigateExpert:
             self._history.append(pos.copy())
         else:
             self._history = []
+        return action
+
+
+class DoomAttackExpert:
+    """
+    Scripted expert for :class:`DoomAttackEnv`, which must be made with ``expert_info=True``
+    (``gym.make("sb3_branching/DoomAttack-v0", expert_info=True)``): it reads the monsters' positions from the game's
+    objects info and
+
+    * picks the nearest monster in view (within ``view_angle`` degrees of the view direction) and keeps it as its
+      target until it is gone or out of view (switching targets between pressing fire and the shot wastes bullets);
+    * turns toward it (at most the per-step limit), leading its motion by the pistol's delay, keeping the view level;
+    * presses ``attack`` for a single step when the weapon is ready and the aim after this step's turn is well inside
+      the target's width: one accurate shot each time (holding the button re-fires with Doom's random spread). On
+      ``defend_the_center.wad`` every hit kills (the monsters have 1 health), so the 26 bullets are 26 kills;
+    * turns right (scans) when no monster is in view, and stands still throughout; stops firing without ammo.
+
+    Killed monsters are removed by ``defend_the_center.wad``'s script; on maps that leave corpses, a monster that
+    has not moved for ``corpse_steps`` steps away from the player is taken for a corpse and skipped.
+
+    ``expert(env)`` returns a native Dict action for the env's current state (``env`` may be wrapped).
+
+    :param targets: object names (``env.objects[k].name``) of the monsters to shoot
+    :param view_angle: monsters within this many degrees left or right of the view direction count as in view (the
+        game's horizontal field of view is 90 degrees)
+    :param noise: probability of replacing an action by a random one (for more varied demonstrations); the random
+        actions never fire, bullets are scarce
+    :param seed: seed of the noise random generator
+    """
+
+    #: game tics from pressing attack to the pistol's shot (its first frame lasts 4 tics): the aim leads the target
+    lead_tics = 4.0
+    #: fire when the aim error left after this step's turn is below this fraction of the target's angular half-width
+    aim_tolerance = 0.5
+    #: radius of a monster (map units) by object name, for its angular width (``default_radius`` for others)
+    radii = {"Demon": 30.0, "MarineChainsawVzd": 16.0}
+    default_radius = 16.0
+    #: a target that has stayed within 1 map unit for this many steps farther than ``melee_range`` is a corpse
+    corpse_steps = 20
+    melee_range = 128.0
+    #: scanning turn, as a fraction of the turn limit (positive: right)
+    scan_turn = 1.0
+
+    def __init__(
+        self,
+        targets: Sequence[str] = ("MarineChainsawVzd", "Demon"),
+        view_angle: float = 40.0,
+        noise: float = 0.0,
+        seed: int | None = None,
+    ):
+        self.targets = frozenset(targets)
+        self.view_angle = float(view_angle)
+        self.noise = float(noise)
+        self.rng = np.random.default_rng(seed)
+        #: object id of the monster being aimed at (``None``: none in view)
+        self.target: int | None = None
+        self._positions: dict[int, np.ndarray] = {}
+        self._still: dict[int, int] = {}
+
+    def reset(self) -> None:
+        """Forget the episode (called automatically when the env starts a new episode)."""
+        self.target = None
+        self._positions = {}
+        self._still = {}
+
+    def __call__(self, env: gym.Env) -> OrderedDict[str, Any]:
+        base = env.unwrapped
+        if not isinstance(base, DoomAttackEnv):
+            raise TypeError(f"DoomAttackExpert needs a DoomAttackEnv (possibly wrapped), got {type(base).__name__}")
+        if not base.expert_info:
+            raise ValueError(
+                "DoomAttackExpert needs the env made with expert_info=True, e.g. "
+                "gym.make('sb3_branching/DoomAttack-v0', expert_info=True)"
+            )
+        if base.game is None:
+            raise TypeError("DoomAttackExpert needs a reset DoomAttackEnv: call env.reset() first")
+        if base.elapsed_steps == 0:
+            self.reset()
+        action = self._plan(base)
+        if self.noise > 0 and self.rng.random() < self.noise:
+            action = self._random_action(base)
+        return action
+
+    def _random_action(self, env: DoomAttackEnv) -> OrderedDict[str, Any]:
+        action = noop_action()
+        for key, _ in _BINARY_BUTTONS:
+            action[key] = int(self.rng.integers(2))
+        action["attack"] = 0
+        action["direction"] = self.rng.uniform(-env.turn_limit, env.turn_limit, (1,)).astype(np.float32)
+        action["sightline"] = self.rng.uniform(-env.look_limit, env.look_limit, (1,)).astype(np.float32)
+        return action
+
+    def _plan(self, env: DoomAttackEnv) -> OrderedDict[str, Any]:
+        pos = env.player_position[:2]
+        # (distance, aim error in degrees with positive = turn right, angular half-width, id) of the monsters in view
+        candidates: list[tuple[float, float, float, int]] = []
+        positions: dict[int, np.ndarray] = {}
+        for obj in env.objects:
+            if obj.name not in self.targets:
+                continue
+            p = np.array([obj.position_x, obj.position_y])
+            positions[obj.id] = p
+            prev = self._positions.get(obj.id)
+            velocity = (p - prev) / env.frame_skip if prev is not None else np.zeros(2)  # map units per tic
+            still = self._still.get(obj.id, 0) + 1 if prev is not None and np.hypot(*(p - prev)) < 1.0 else 0
+            self._still[obj.id] = still
+            dx, dy = p + velocity * self.lead_tics - pos
+            distance = float(math.hypot(dx, dy))
+            if still >= self.corpse_steps and distance > self.melee_range:
+                continue
+            error = float(_wrap_degrees(env.player_angle - math.degrees(math.atan2(dy, dx))))
+            if abs(error) > self.view_angle:
+                continue
+            half_width = math.degrees(math.atan2(self.radii.get(obj.name, self.default_radius), max(distance, 1.0)))
+            candidates.append((distance, error, half_width, obj.id))
+        self._positions = positions
+        self._still = {k: v for k, v in self._still.items() if k in positions}
+
+        action = noop_action()
+        action["sightline"] = np.array([np.clip(-env.player_pitch, -env.look_limit, env.look_limit)], np.float32)
+        if not candidates:
+            self.target = None
+            action["direction"] = np.array([self.scan_turn * env.turn_limit], np.float32)
+            return action
+        kept = [c for c in candidates if c[3] == self.target]
+        _, error, half_width, self.target = kept[0] if kept else min(candidates)
+        turn = float(np.clip(error, -env.turn_limit, env.turn_limit))
+        action["direction"] = np.array([turn], np.float32)
+        ready = env.variable("ATTACK_READY") > 0 and env.variable("AMMO2") > 0
+        action["attack"] = int(ready and abs(error - turn) < self.aim_tolerance * half_width)
         return action
