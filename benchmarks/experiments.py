@@ -207,6 +207,7 @@ def report(root: str, out: str) -> None:
     groups["nav-ablation"] = sorted(
         glob.glob(os.path.join(runs, "main", "nav-bppo-seed*")) + glob.glob(os.path.join(runs, "ablation", "nav-*"))
     )
+    parts = []
     for name, dirs in groups.items():
         dirs = [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
         if not dirs:
@@ -214,6 +215,32 @@ def report(root: str, out: str) -> None:
             continue
         cmd = [sys.executable, "-m", "sb3_branching", "report", *dirs, "--out", os.path.join(out, name), "--smooth", "20"]
         subprocess.check_call(cmd)
+        with open(os.path.join(out, name, "summary.md")) as fh:
+            parts.append(f"## {name}\n\n" + fh.read().split("\n", 1)[1].strip() + "\n")
+    parts.append("## Wall time per training run (s)\n\n" + wall_times(root) + "\n")
+    with open(os.path.join(out, "tables.md"), "w") as fh:
+        fh.write("# Tables (written by benchmarks/experiments.py report)\n\n" + "\n".join(parts))
+    print(f"wrote {os.path.join(out, 'tables.md')}")
+
+
+def wall_times(root: str) -> str:
+    """Markdown table of the wall time of each (section, task, model) over seeds, from ``jobs.csv``."""
+    import pandas as pd
+
+    path = os.path.join(root, "jobs.csv")
+    if not os.path.exists(path):
+        return "(no jobs.csv)"
+    df = pd.read_csv(path, names=["section", "job", "algo", "variant", "seed", "steps", "rc", "wall_s"])
+    df = df[df["rc"] == 0].drop_duplicates("job", keep="last")
+    df["run"] = df["job"].str.replace(r"-seed\d+$", "", regex=True)
+    table = df.groupby(["section", "run"]).agg(
+        seeds=("seed", "count"), steps=("steps", "first"), mean_s=("wall_s", "mean"), total_s=("wall_s", "sum")
+    )
+    lines = ["| Section | Run | Seeds | Env steps | Mean wall s | Total wall s |", "|---|---|---|---|---|---|"]
+    for (section, run), row in table.iterrows():
+        lines.append(f"| {section} | {run} | {int(row.seeds)} | {int(row.steps)} | {row.mean_s:.0f} | {row.total_s:.0f} |")
+    lines.append(f"| all | | {len(df)} | | | {df['wall_s'].sum():.0f} |")
+    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -676,7 +676,55 @@ class DoomAttackEnv(DoomHybridEnv):
         return {"pov": self._pov()}, float(reward), finished, truncated, {"kills": int(kills)}
 
 
-class DoomNavigateExpert:
+class _ScriptedExpert:
+    """
+    What the scripted experts share: ``expert(env)`` checks the (possibly wrapped) env with :meth:`_check`, forgets
+    the episode at its first step, plans an action with ``_plan`` and, with probability ``noise``, replaces it by a
+    random one (:meth:`_random_action`).
+
+    :param noise: probability of replacing an action by a random one
+    :param seed: seed of the random generator
+    """
+
+    #: whether random (noise) actions may press ``attack``
+    random_attack = True
+
+    def __init__(self, noise: float = 0.0, seed: int | None = None):
+        self.noise = float(noise)
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """Forget the episode (called automatically when the env starts a new episode)."""
+
+    def _check(self, base: gym.Env) -> None:
+        """Raise a clear error when ``base`` (the unwrapped env) is not what the expert can play."""
+        raise NotImplementedError
+
+    def _plan(self, env: Any) -> OrderedDict[str, Any]:
+        raise NotImplementedError
+
+    def __call__(self, env: gym.Env) -> OrderedDict[str, Any]:
+        base = env.unwrapped
+        self._check(base)
+        if base.elapsed_steps == 0:  # type: ignore[attr-defined]
+            self.reset()
+        action = self._plan(base)
+        if self.noise > 0 and self.rng.random() < self.noise:
+            action = self._random_action(base)  # type: ignore[arg-type]
+        return action
+
+    def _random_action(self, env: DoomHybridEnv) -> OrderedDict[str, Any]:
+        action = noop_action()
+        for key, _ in _BINARY_BUTTONS:
+            action[key] = int(self.rng.integers(2))
+        if not self.random_attack:
+            action["attack"] = 0
+        action["direction"] = self.rng.uniform(-env.turn_limit, env.turn_limit, (1,)).astype(np.float32)
+        action["sightline"] = self.rng.uniform(-env.look_limit, env.look_limit, (1,)).astype(np.float32)
+        return action
+
+
+class DoomNavigateExpert(_ScriptedExpert):
     """
     Scripted expert for :class:`DoomNavigateEnv`: follows the map's :class:`NavigationGrid` toward the goal,
     aiming at the farthest point of the planned path that it can walk to in a straight line, turning at most the
@@ -697,9 +745,8 @@ class DoomNavigateExpert:
     sight_clearance = 12.0
 
     def __init__(self, sprint: bool = True, noise: float = 0.0, seed: int | None = None):
+        super().__init__(noise, seed)
         self.sprint = sprint
-        self.noise = float(noise)
-        self.rng = np.random.default_rng(seed)
         self._history: list[np.ndarray] = []
         self._unstick = 0
         self._unstick_action: OrderedDict[str, Any] | None = None
@@ -709,24 +756,9 @@ class DoomNavigateExpert:
         self._history = []
         self._unstick = 0
 
-    def __call__(self, env: gym.Env) -> OrderedDict[str, Any]:
-        base = env.unwrapped
+    def _check(self, base: gym.Env) -> None:
         if not isinstance(base, DoomNavigateEnv) or base.navigation is None or base.goal_position is None:
             raise TypeError("DoomNavigateExpert needs a reset DoomNavigateEnv (possibly wrapped)")
-        if base.elapsed_steps == 0:
-            self.reset()
-        action = self._plan(base)
-        if self.noise > 0 and self.rng.random() < self.noise:
-            action = self._random_action(base)
-        return action
-
-    def _random_action(self, env: DoomNavigateEnv) -> OrderedDict[str, Any]:
-        action = noop_action()
-        for key, _ in _BINARY_BUTTONS:
-            action[key] = int(self.rng.integers(2))
-        action["direction"] = self.rng.uniform(-env.turn_limit, env.turn_limit, (1,)).astype(np.float32)
-        action["sightline"] = self.rng.uniform(-env.look_limit, env.look_limit, (1,)).astype(np.float32)
-        return action
 
     def _plan(self, env: DoomNavigateEnv) -> OrderedDict[str, Any]:
         nav = env.navigation
@@ -773,7 +805,7 @@ class DoomNavigateExpert:
         return action
 
 
-class DoomAttackExpert:
+class DoomAttackExpert(_ScriptedExpert):
     """
     Scripted expert for :class:`DoomAttackEnv`, which must be made with ``expert_info=True``
     (``gym.make("sb3_branching/DoomAttack-v0", expert_info=True)``): it reads the monsters' positions from the game's
@@ -812,6 +844,8 @@ class DoomAttackExpert:
     melee_range = 128.0
     #: scanning turn, as a fraction of the turn limit (positive: right)
     scan_turn = 1.0
+    #: random (noise) actions never fire: bullets are scarce
+    random_attack = False
 
     def __init__(
         self,
@@ -820,10 +854,9 @@ class DoomAttackExpert:
         noise: float = 0.0,
         seed: int | None = None,
     ):
+        super().__init__(noise, seed)
         self.targets = frozenset(targets)
         self.view_angle = float(view_angle)
-        self.noise = float(noise)
-        self.rng = np.random.default_rng(seed)
         #: object id of the monster being aimed at (``None``: none in view)
         self.target: int | None = None
         self._positions: dict[int, np.ndarray] = {}
@@ -835,8 +868,7 @@ class DoomAttackExpert:
         self._positions = {}
         self._still = {}
 
-    def __call__(self, env: gym.Env) -> OrderedDict[str, Any]:
-        base = env.unwrapped
+    def _check(self, base: gym.Env) -> None:
         if not isinstance(base, DoomAttackEnv):
             raise TypeError(f"DoomAttackExpert needs a DoomAttackEnv (possibly wrapped), got {type(base).__name__}")
         if not base.expert_info:
@@ -846,21 +878,6 @@ class DoomAttackExpert:
             )
         if base.game is None:
             raise TypeError("DoomAttackExpert needs a reset DoomAttackEnv: call env.reset() first")
-        if base.elapsed_steps == 0:
-            self.reset()
-        action = self._plan(base)
-        if self.noise > 0 and self.rng.random() < self.noise:
-            action = self._random_action(base)
-        return action
-
-    def _random_action(self, env: DoomAttackEnv) -> OrderedDict[str, Any]:
-        action = noop_action()
-        for key, _ in _BINARY_BUTTONS:
-            action[key] = int(self.rng.integers(2))
-        action["attack"] = 0
-        action["direction"] = self.rng.uniform(-env.turn_limit, env.turn_limit, (1,)).astype(np.float32)
-        action["sightline"] = self.rng.uniform(-env.look_limit, env.look_limit, (1,)).astype(np.float32)
-        return action
 
     def _plan(self, env: DoomAttackEnv) -> OrderedDict[str, Any]:
         pos = env.player_position[:2]
