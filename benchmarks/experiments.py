@@ -6,15 +6,16 @@ Steps (each resumable: finished jobs are skipped, so an interrupted run continue
 
     python benchmarks/experiments.py record              # expert demonstrations, recorded once (fixed seeds)
     python benchmarks/experiments.py train --workers 2   # every training job (see JOBS), 2 at a time
-    python benchmarks/experiments.py test                # navigation *_DEMO agents on the sparse DoomNavigate-v0
+    python benchmarks/experiments.py test                # navigation *_DEMO agents, dense and sparse DoomNavigate-v0
     python benchmarks/experiments.py report              # tables + plots with python -m sb3_branching report
     python benchmarks/experiments.py all --workers 2     # the four in a row
 
 Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO relaxed and
 A2C + BranchingPolicy on DoomNavigateDense-v0 and DoomAttack-v0), ``reduced`` (BPPO, BPPO_DEMO on the reduced action
-space) and ``ablation`` (joint branch loss, fixed std). ``--sections``, ``--seeds``, ``--steps`` and ``--only``
-(substring of the job name) select what runs. Every job writes its rl-zoo3 log folder under
-``<root>/runs/<section>/<job>/``, its console output to ``<job>.log`` and its wall time to ``<root>/jobs.csv``.
+space), ``ablation`` (joint branch loss, fixed std) and ``extra`` (stock PPO + BranchingPolicy, one seed).
+``--sections``, ``--seeds``, ``--steps`` and ``--only`` (substring of the job name) select what runs. Every job
+writes its rl-zoo3 log folder under ``<root>/runs/<section>/<job>/``, its console output to ``<job>.log`` and its
+wall time to ``<root>/jobs.csv``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ MAIN_MODELS = [
 ]
 REDUCED_MODELS = [("bppo-reduced", "bppo", "reduced", False), ("bppo-demo-reduced", "bppo", "demo-reduced", True)]
 ABLATION_MODELS = [("bppo-joint", "bppo", "joint", False), ("bppo-fixed-std", "bppo", "fixed-std", False)]
+#: stock PPO with this package's BranchingPolicy (the hyperparams/ppo.yml entries), one seed per task
+EXTRA_MODELS = [("ppo-branching", "ppo", None, False)]
 
 
 @dataclass
@@ -93,6 +96,7 @@ def jobs(sections: Sequence[str], seeds: Sequence[int], steps: int, ablation_see
         "main": [(task, m, seeds) for task in TASKS for m in MAIN_MODELS],
         "reduced": [(task, m, ablation_seeds) for task in TASKS for m in REDUCED_MODELS],
         "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS],
+        "extra": [(task, m, seeds[:1]) for task in TASKS for m in EXTRA_MODELS],
     }
     for section in sections:
         # seed by seed, so that a partial run has every model at the first seeds
@@ -179,26 +183,39 @@ def train(root: str, job_list: list[Job], workers: int) -> int:
 
 
 # --- test on the sparse task ----------------------------------------------------------------------------------------
-def test(root: str, episodes: int) -> None:
-    """The navigation-trained BPPO_DEMO and BDQ_DEMO agents on the sparse task (thesis Figure 4.9), 50 episodes each."""
+def test(root: str, episodes: int, workers: int) -> None:
+    """
+    The navigation-trained BPPO_DEMO and BDQ_DEMO agents (thesis Figure 4.9), ``episodes`` episodes each on the
+    training task (dense) and on the sparse ``DoomNavigate-v0`` (the same map and goal, +100 on reaching it only).
+    """
+    commands = []
     for run_dir in sorted(glob.glob(os.path.join(root, "runs", "main", "nav-b*-demo-seed*"))):
         if not os.path.exists(run_dir + ".done"):
             continue
         algo = "bppo" if "-bppo-" in run_dir else "bdq"
-        cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
-        cmd += ["--episodes", str(episodes), "--env-kwargs", "dense:False", "--test-name", SPARSE.split("/")[-1]]
-        cmd += ["--seed", "10000", "--num-threads", "1", "--deterministic"]
-        if glob.glob(os.path.join(run_dir, algo, "*", "tests", SPARSE.split("/")[-1], "*monitor.csv")):
-            continue
+        for name, kwargs in ((NAV.split("/")[-1], []), (SPARSE.split("/")[-1], ["--env-kwargs", "dense:False"])):
+            if glob.glob(os.path.join(run_dir, algo, "*", "tests", name, "*monitor.csv")):
+                continue
+            cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
+            cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name, "--seed", "10000", "--num-threads", "1"]
+            commands.append(cmd + ["--deterministic", "--verbose", "0"])
+
+    def play(cmd: list[str]) -> None:
         print(" ".join(cmd), flush=True)
-        subprocess.check_call(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"))
+        subprocess.check_call(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), stdout=subprocess.DEVNULL)
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(play, commands))
 
 
 # --- report ---------------------------------------------------------------------------------------------------------
 def report(root: str, out: str) -> None:
     """``python -m sb3_branching report`` per task and comparison, into ``out/<name>/``."""
     runs = os.path.join(root, "runs")
-    groups = {f"{task}": sorted(glob.glob(os.path.join(runs, "main", f"{task}-*"))) for task in TASKS}
+    groups = {
+        task: sorted(glob.glob(os.path.join(runs, "main", f"{task}-*")) + glob.glob(os.path.join(runs, "extra", f"{task}-*")))
+        for task in TASKS
+    }
     for task in TASKS:
         originals = glob.glob(os.path.join(runs, "main", f"{task}-bppo-seed*")) + glob.glob(
             os.path.join(runs, "main", f"{task}-bppo-demo-seed*")
@@ -248,7 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("step", choices=["record", "train", "test", "report", "all", "list"])
     parser.add_argument("--root", default="logs/experiments", help="demonstrations, runs and jobs.csv go here")
     parser.add_argument("--out", default="benchmarks/results", help="report folder (tables, PNGs)")
-    parser.add_argument("--sections", nargs="+", default=["main", "reduced", "ablation"])
+    parser.add_argument("--sections", nargs="+", default=["main", "reduced", "ablation", "extra"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--ablation-seeds", nargs="+", type=int, default=[0, 1], help="seeds of reduced/ablation")
     parser.add_argument("--steps", type=int, default=16384, help="env steps per training run")
@@ -271,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.step in ("train", "all"):
         failed = train(args.root, job_list, args.workers)
     if args.step in ("test", "all"):
-        test(args.root, args.test_episodes)
+        test(args.root, args.test_episodes, args.workers)
     if args.step in ("report", "all"):
         report(args.root, args.out)
     return 1 if failed else 0
