@@ -74,6 +74,10 @@ def bench_gradient_steps(quick: bool) -> None:
         )
         models = {
             "DQN (uniform)": DQN("MlpPolicy", env, policy_kwargs=dict(net_arch=[width, width]), **common),
+            # SB3's DQN with the fused Adam that BDQ uses by default: the optimizer's share of the gap
+            "DQN (uniform, fused Adam)": DQN(
+                "MlpPolicy", env, policy_kwargs=dict(net_arch=[width, width], optimizer_kwargs=dict(fused=True)), **common
+            ),
             "BDQ (PER)": BDQ("MlpPolicy", env, policy_kwargs=bdq_kwargs, **common),
             "BDQ (uniform)": BDQ("MlpPolicy", env, policy_kwargs=bdq_kwargs, prioritized_replay=False, **common),
             "BDQ (PER, no double Q)": BDQ("MlpPolicy", env, policy_kwargs=bdq_kwargs, double_q=False, **common),
@@ -89,7 +93,7 @@ def bench_gradient_steps(quick: bool) -> None:
         for name, t in times.items():
             rate = steps / t
             print(
-                f"    {name:24s} {rate:8.0f} steps/s   ratio vs DQN {rate / ref:5.2f}   (online parameters: {n_params[name]})"
+                f"    {name:26s} {rate:8.0f} steps/s   ratio vs DQN {rate / ref:5.2f}   (online parameters: {n_params[name]})"
             )
 
 
@@ -117,6 +121,12 @@ def bench_gradient_steps_pixels(quick: bool) -> None:
         "DQN (uniform)": DQN(
             "CnnPolicy", env, policy_kwargs=dict(features_extractor_class=ThesisCNN, net_arch=[256]), **common
         ),
+        "DQN (uniform, fused Adam)": DQN(
+            "CnnPolicy",
+            env,
+            policy_kwargs=dict(features_extractor_class=ThesisCNN, net_arch=[256], optimizer_kwargs=dict(fused=True)),
+            **common,
+        ),
         "BDQ (PER)": BDQ("CnnPolicy", env, policy_kwargs=dict(net_arch=[128]), **common),
         "BDQ (uniform)": BDQ("CnnPolicy", env, policy_kwargs=dict(net_arch=[128]), prioritized_replay=False, **common),
         # SB3's DQN has no double-Q: this one does the same number of network passes per step
@@ -131,7 +141,7 @@ def bench_gradient_steps_pixels(quick: bool) -> None:
     for name, t in times.items():
         n_params = sum(p.numel() for p in models[name].policy.parameters()) // 2
         print(
-            f"    {name:24s} {steps / t:8.1f} steps/s   ratio vs DQN {steps / t / ref:5.2f}   (online parameters: {n_params})"
+            f"    {name:26s} {steps / t:8.1f} steps/s   ratio vs DQN {steps / t / ref:5.2f}   (online parameters: {n_params})"
         )
 
 

@@ -512,3 +512,17 @@ def test_bdq_learns_discretised_pendulum():
     learned, _ = evaluate_policy(model, make(2), n_eval_episodes=10, deterministic=True)
     # random: about -1200 per episode; swinging up and balancing: better than -400 (seeds 0, 1 reach about -120)
     assert learned > max(baseline + 600, -400), (learned, baseline)
+
+
+def test_adam_is_fused_unless_the_user_chooses_the_implementation():
+    env = gym.make("CartPole-v1")
+    fused = BDQ("MlpPolicy", env, learning_starts=10, buffer_size=200, seed=0)
+    assert fused.policy.optimizer.defaults["fused"] is True
+    plain = BDQ(
+        "MlpPolicy", env, learning_starts=10, buffer_size=200, seed=0, policy_kwargs=dict(optimizer_kwargs=dict(fused=False))
+    )
+    assert not plain.policy.optimizer.defaults["fused"]
+    rms = BDQ(
+        "MlpPolicy", env, learning_starts=10, buffer_size=200, seed=0, policy_kwargs=dict(optimizer_class=th.optim.RMSprop)
+    )
+    assert "fused" not in rms.policy.optimizer.defaults or not rms.policy.optimizer.defaults["fused"]

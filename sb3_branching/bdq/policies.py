@@ -268,6 +268,21 @@ class BranchingQNetwork(BasePolicy):
         return data
 
 
+def fused_optimizer_kwargs(optimizer_class: type[th.optim.Optimizer], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    ``kwargs`` with ``fused=True`` added for Adam / AdamW when neither ``fused`` nor ``foreach`` is set: the fused
+    kernel updates every parameter in one op (the same algorithm), which on CPU saves most of the optimizer's per-tensor
+    overhead (measured in benchmarks/bdq.py). Pass ``optimizer_kwargs=dict(fused=False)`` for the per-tensor loop.
+
+    :param optimizer_class: the optimizer class
+    :param kwargs: the user's optimizer keyword arguments
+    :return: the keyword arguments to build the optimizer with
+    """
+    if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(kwargs):
+        return {**kwargs, "fused": True}
+    return dict(kwargs)
+
+
 class BranchingQPolicy(BasePolicy):
     """
     BDQ policy: an online and a target :class:`BranchingQNetwork` (thesis 3.2, 4.3.1).
@@ -294,7 +309,8 @@ class BranchingQPolicy(BasePolicy):
     :param features_extractor_kwargs: keyword arguments of the trunk
     :param normalize_images: divide images by 255
     :param optimizer_class: optimizer
-    :param optimizer_kwargs: optimizer keyword arguments (without the learning rate)
+    :param optimizer_kwargs: optimizer keyword arguments (without the learning rate); Adam and AdamW get ``fused=True``
+        unless ``fused`` or ``foreach`` is given (see :func:`fused_optimizer_kwargs`)
     """
 
     q_net: BranchingQNetwork
@@ -355,7 +371,8 @@ class BranchingQPolicy(BasePolicy):
         self.q_net_target = self.make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
-        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        kwargs = fused_optimizer_kwargs(self.optimizer_class, self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **kwargs)  # type: ignore[call-arg]
 
     def make_q_net(self) -> BranchingQNetwork:
         """A fresh Q-network (with its own trunk)."""

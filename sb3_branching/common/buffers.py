@@ -105,6 +105,15 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     n_step: NStepSamples | None = None
 
 
+def _positive_min(values: np.ndarray) -> float:
+    """Smallest positive entry of a 1-D array (``inf`` if none); one reduction when all are positive."""
+    smallest = values.min()
+    if smallest > 0:
+        return float(smallest)
+    positive = values[values > 0]
+    return float(positive.min()) if positive.size else np.inf
+
+
 class SumTree:
     """
     A sum tree over ``capacity`` non-negative leaf values, vectorised with numpy, plus the smallest positive leaf.
@@ -212,12 +221,12 @@ class SumTree:
             parents = parents // k
             np.add.at(self._sums[level], parents, delta)
         if not self._min_stale:
-            if np.min(old, where=old > 0, initial=np.inf) <= self._min:
+            if _positive_min(old) <= self._min:
                 # The current minimum leaf may have been raised or cleared.
                 lost = (old > 0) & (old <= self._min) & ((new > old) | (new <= 0))
                 self._min_stale = bool(lost.any())
             if not self._min_stale:
-                self._min = min(self._min, float(np.min(new, where=new > 0, initial=np.inf)))
+                self._min = min(self._min, _positive_min(new))
         self._n_updates += 1
         if self._n_updates % self.rebuild_interval == 0:
             self.rebuild()
