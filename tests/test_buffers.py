@@ -447,3 +447,14 @@ def test_lazy_frames_store_each_frame_once():
     naive_bytes = naive.observations.nbytes + naive.next_observations.nbytes
     assert naive_bytes / lazy_bytes > 7.0
     assert lazy_bytes / 1000 < 1.07 * np.prod(frame) + 100
+
+
+def test_lazy_frames_in_a_one_row_buffer():
+    """Loading a frame-stacking model to play it (rl-zoo3's enjoy uses buffer_size=1) needs a 1-row buffer."""
+    venv = VecFrameStack(DummyVecEnv([lambda: FrameEnv(0)]), n_stack=4)
+    buffer = PrioritizedReplayBuffer(1, venv.observation_space, venv.action_space, device="cpu", frame_stack=4)
+    assert buffer.lazy_frames and buffer.frame_capacity == 2 * 4 + 2
+    record = collect(venv, buffer, 5)
+    assert check_stacks(buffer, record) == 1
+    with pytest.raises(ValueError, match="frame_capacity must be >= 2 \\* frame_stack \\+ 2"):
+        PrioritizedReplayBuffer(1, venv.observation_space, venv.action_space, device="cpu", frame_stack=4, frame_capacity=9)

@@ -163,6 +163,20 @@ def test_train_enjoy_doom_reduced(tmp_path, monkeypatch) -> None:
     assert len(episodes) == 1 and "is_success" in episodes.columns  # monitor_kwargs of the training config
 
 
+@pytest.mark.skipif(not _vizdoom_available() or STATUS.get("bdq") != "ok", reason="needs vizdoom and bdq")
+def test_enjoy_episodes_of_a_frame_stacking_bdq(tmp_path, monkeypatch) -> None:
+    """A BDQ with lazy frame stacking loads with the zoo's 1-transition buffer and plays whole episodes."""
+    monkeypatch.chdir(tmp_path)
+    _run(["train", "--algo", "bdq", "--env", DOOM, "-n", "40", "--seed", "0", "--eval-freq", "-1", "-f", "logs",
+          "-params", "buffer_size:200", "learning_starts:20", "train_freq:8", "--verbose", "0"])  # fmt: skip
+    log_dir = _run(["enjoy", "--algo", "bdq", "--env", DOOM, "-f", "logs", "--episodes", "2", "--env-kwargs", "dense:False",
+                    "--verbose", "0"])  # fmt: skip
+    from sb3_branching.common.evaluation import load_episodes
+
+    episodes = load_episodes(log_dir)
+    assert len(episodes) == 2 and "is_success" in episodes.columns
+
+
 def test_rl_zoo3_train_with_branching_policy(tmp_path, monkeypatch) -> None:
     """Plain rl-zoo3: ``python -m rl_zoo3.train --algo ppo --gym-packages sb3_branching -conf hyperparams/ppo.yml``."""
     import sys

@@ -368,7 +368,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param frame_stack: number of stacked frames ``k`` in the observations; ``k > 1`` enables the lazy storage
     :param frame_stack_keys: Dict observations: the keys stacked by VecFrameStack (default: every key)
     :param frame_stack_axis: stacking axis of the observation (an int, or a ``{key: axis}`` mapping)
-    :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``)
+    :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``, at least
+        ``2k + 2``)
     :param tree_fanout: children per sum-tree node
     :param demo_priority_eps: priority bonus of demonstration transitions (DQfD ``eps_d``, thesis: 0.01); the agent's
         is ``priority_eps`` (``eps_a``)
@@ -515,7 +516,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self._frame_channels: dict[Hashable, int] = {}
         if self._lazy_keys:
             k = self.frame_stack
-            self.frame_capacity = int(frame_capacity) if frame_capacity is not None else rows + rows // 20 + 2 * k
+            default = max(rows + rows // 20 + 2 * k, 2 * k + 2)  # a 1-row buffer (loading a model to play it) works too
+            self.frame_capacity = int(frame_capacity) if frame_capacity is not None else default
             if self.frame_capacity < 2 * k + 2:
                 raise ValueError(
                     f"PrioritizedReplayBuffer: frame_capacity must be >= 2 * frame_stack + 2, got {frame_capacity}"
