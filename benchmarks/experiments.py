@@ -182,6 +182,15 @@ def train(root: str, job_list: list[Job], workers: int) -> int:
     return failed
 
 
+def _logged_episodes(monitor_files: list[str]) -> int:
+    """Episodes in Monitor csv files (two header lines each, then one line per episode)."""
+    total = 0
+    for path in monitor_files:
+        with open(path) as fh:
+            total += max(sum(1 for _ in fh) - 2, 0)
+    return total
+
+
 # --- test on the sparse task ----------------------------------------------------------------------------------------
 def test(root: str, episodes: int, workers: int) -> None:
     """
@@ -194,7 +203,7 @@ def test(root: str, episodes: int, workers: int) -> None:
             continue
         algo = "bppo" if "-bppo-" in run_dir else "bdq"
         for name, kwargs in ((NAV.split("/")[-1], []), (SPARSE.split("/")[-1], ["--env-kwargs", "dense:False"])):
-            if glob.glob(os.path.join(run_dir, algo, "*", "tests", name, "*monitor.csv")):
+            if _logged_episodes(glob.glob(os.path.join(run_dir, algo, "*", "tests", name, "*monitor.csv"))) >= episodes:
                 continue
             cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
             cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name, "--seed", "10000", "--num-threads", "1"]

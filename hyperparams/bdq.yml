@@ -50,6 +50,7 @@ sb3_branching/DoomNavigateDense-v0: &doom
   exploration_fraction: 0.5
   exploration_final_eps: 0.05
 
+# reduced variants and sparse-task training entries: built and smoke-tested, not part of the measured experiments
 "sb3_branching/DoomNavigateDense-v0:reduced": &doom-reduced
   <<: *doom
   env_wrapper: &doom-reduced-wrappers

@@ -75,6 +75,7 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
   <<: *doom-navigate-reduced
   callback: *doom-navigate-demo
 
+# training on the sparse task itself: not part of the measured experiments (the thesis trains on the dense one)
 sb3_branching/DoomNavigate-v0:
   <<: *doom-navigate
 

@@ -4,7 +4,9 @@
 #   python -m rl_zoo3.train --algo ppo --env sb3_branching/DoomNavigateDense-v0 --gym-packages sb3_branching \
 #       -conf hyperparams/ppo.yml
 # "<env id>:<variant>" keys need `python -m sb3_branching train --variant NAME`.
-# Values: the thesis' PPO values (4.3.3) where they apply; Doom and MineRL entries are UNTUNED.
+# Values: the thesis' PPO values (4.3.3) where they apply. The Doom entries (BranchingPolicy, one seed per task; the
+# relaxed variants, three seeds) ran in benchmarks/experiments.py: results in benchmarks/RESULTS.md; the reduced
+# variant was not part of those runs. MineRL entries were not run here (no Minecraft).
 
 sb3_branching/HybridTarget-v0:
   n_timesteps: 20000

@@ -315,7 +315,9 @@ def test_clear_errors():
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="known open result (issue 4/6): at this CPU budget BDQ_DEMO does not reliably beat BDQ", strict=False
+    reason="greedy evaluation after 10k steps: BDQ_DEMO does not reliably beat BDQ (the training-episode comparison "
+    "of benchmarks/experiments.py, the thesis' metric, does on the mean over 3 seeds: see benchmarks/RESULTS.md)",
+    strict=False,
 )
 def test_bdq_demo_beats_bdq_on_doom_navigation():
     """
