@@ -36,7 +36,7 @@ from sb3_branching.common.demonstrations import Demonstrations
 from sb3_branching.common.wrappers import DiscretizeActions
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from demonstrations import evaluate, run_comparison  # the BPPO benchmark's helpers
+from demonstrations import comparison_parser, evaluate, run_comparison  # the BPPO benchmark's helpers
 from demonstrations import record as record_through
 
 ENV_ID = "sb3_branching/DoomNavigateDense-v0"
@@ -114,14 +114,7 @@ def run_seed(seed: int, demos: Demonstrations, args: argparse.Namespace) -> dict
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default=ENV_ID)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--demo-episodes", type=int, default=20, help="expert episodes recorded")
-    parser.add_argument("--expert-noise", type=float, default=0.0)
-    parser.add_argument("--pretrain-steps", type=int, default=2000, help="thesis: 50,000")
-    parser.add_argument("--pretrain-lr", type=float, default=2.5e-4)
-    parser.add_argument("--steps", type=int, default=15_000, help="env steps of BDQ and BDQ_DEMO")
+    parser = comparison_parser(__doc__, 20, 2000, 2.5e-4, 15_000, "BDQ and BDQ_DEMO")
     parser.add_argument("--buffer-size", type=int, default=50_000)
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--learning-rate", type=float, default=2.5e-4)

@@ -157,15 +157,23 @@ def summarise(results: list[dict[str, dict[str, float]]]) -> dict[str, dict[str,
     return summary
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def comparison_parser(
+    doc: str | None, demo_episodes: int, pretrain_steps: int, pretrain_lr: float, steps: int, models: str
+) -> argparse.ArgumentParser:
+    """The flags both demonstration comparisons share (env, seeds, demonstrations, pretraining, env steps)."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default=ENV_ID)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes recorded")
+    parser.add_argument("--demo-episodes", type=int, default=demo_episodes, help="expert episodes recorded")
     parser.add_argument("--expert-noise", type=float, default=0.0)
-    parser.add_argument("--pretrain-steps", type=int, default=500, help="M (thesis: 50,000)")
-    parser.add_argument("--pretrain-lr", type=float, default=1e-3)
-    parser.add_argument("--steps", type=int, default=8192, help="env steps of BPPO and BPPO_DEMO")
+    parser.add_argument("--pretrain-steps", type=int, default=pretrain_steps, help="M (thesis: 50,000)")
+    parser.add_argument("--pretrain-lr", type=float, default=pretrain_lr)
+    parser.add_argument("--steps", type=int, default=steps, help=f"env steps of {models}")
+    return parser
+
+
+def main() -> None:
+    parser = comparison_parser(__doc__, 30, 500, 1e-3, 8192, "BPPO and BPPO_DEMO")
     parser.add_argument("--bc-every", type=int, default=2, help="c (thesis: 2)")
     parser.add_argument("--bc-steps", type=int, default=50, help="m (thesis: 500)")
     parser.add_argument("--n-steps", type=int, default=512)
