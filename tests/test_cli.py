@@ -289,7 +289,7 @@ def test_train_with_demos_doom(tmp_path, monkeypatch) -> None:
     (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
     _run(["train", "--algo", "bppo", "--env", DOOM, "-conf", "demo.yml", "--demos", "data", "-n", "32", "--eval-freq", "-1",
           "--verbose", "0"])  # fmt: skip
-    config = (tmp_path / "logs/bppo/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml")
+    config = tmp_path / "logs/bppo/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml"
     assert str(tmp_path / "data") in config.read_text()
 
 

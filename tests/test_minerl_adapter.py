@@ -162,9 +162,7 @@ class FakeMineRLEnv:
 
 
 def native_noop(env: MineRLAdapter) -> OrderedDict:
-    return OrderedDict(
-        (k, np.zeros(1, np.float32) if k in ("direction", "sightline") else 0) for k in env.action_space.spaces
-    )
+    return OrderedDict((k, np.zeros(1, np.float32) if k in ("direction", "sightline") else 0) for k in env.action_space.spaces)
 
 
 # --- spaces -------------------------------------------------------------------------------------------------------
@@ -579,8 +577,18 @@ def test_reduce_on_doom():
     env = ReduceActionDims(gym.make("sb3_branching/DoomNavigateDense-v0"))
     keys = ["forward_back", "left_right", "attack", "jump", "sneak", "sprint", "direction", "sightline"]
     assert list(env.action_space.spaces) == keys
-    full = env.action({"forward_back": 1, "left_right": 0, "attack": 1, "jump": 0, "sneak": 0, "sprint": 1,
-                       "direction": np.ones(1, np.float32), "sightline": np.zeros(1, np.float32)})
+    full = env.action(
+        {
+            "forward_back": 1,
+            "left_right": 0,
+            "attack": 1,
+            "jump": 0,
+            "sneak": 0,
+            "sprint": 1,
+            "direction": np.ones(1, np.float32),
+            "sightline": np.zeros(1, np.float32),
+        }
+    )
     assert [full[k] for k in ("forward", "back", "left", "right", "attack", "sprint")] == [0, 1, 1, 0, 1, 1]
     hybrid = HybridActionWrapper(env)
     assert list(hybrid.action_space.nvec) == [3, 3, 2, 2, 2, 2]

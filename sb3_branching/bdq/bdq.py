@@ -69,7 +69,9 @@ def branch_td_targets(
         bootstrap = next_q.amax(dim=1, keepdim=True)
     else:
         raise ValueError(f"td_target must be one of {TD_TARGETS}, got {td_target!r}")
-    return th.addcmul(rewards, (1.0 - dones) * discounts, bootstrap).expand(-1, next_q.shape[1])
+    if isinstance(discounts, th.Tensor):
+        return th.addcmul(rewards, (1.0 - dones) * discounts, bootstrap).expand(-1, next_q.shape[1])
+    return th.addcmul(rewards, 1.0 - dones, bootstrap, value=float(discounts)).expand(-1, next_q.shape[1])
 
 
 def _check_dqfd_arguments(
@@ -471,20 +473,20 @@ class BDQ(OffPolicyAlgorithm):
         prioritized = isinstance(buffer, PrioritizedReplayBuffer) and buffer.prioritized
         if prioritized:
             buffer.anneal_beta(1.0 - self._current_progress_remaining)  # type: ignore[union-attr]
-        loss_sum = th.zeros((), device=self.device)
+        losses: list[th.Tensor] = []  # summed once at the end (an in-place add per step costs an op each)
         term_sums: dict[str, th.Tensor] = {}
         out = None
         for _ in range(gradient_steps):
             replay_data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             out = self._update(replay_data, prioritized)
-            loss_sum += out.loss.detach()
+            losses.append(out.loss.detach())
             if out.terms:
                 for name, value in out.terms.items():
                     term_sums[name] = term_sums.get(name, 0.0) + value
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if out is not None:
-            self.logger.record("train/loss", loss_sum.item() / gradient_steps)
+            self.logger.record("train/loss", th.stack(losses).mean().item())
             for name, value in term_sums.items():
                 self.logger.record(f"train/{name}", float(value) / gradient_steps)
             # TD errors and Q-values of the last batch

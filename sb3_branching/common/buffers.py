@@ -1,8 +1,8 @@
 """
 Replay storage for the value-based branching algorithms (thesis 3.1, 3.2, 4.3.1).
 
-* :class:`SumTree`: a vectorised (numpy) sum tree with a matching min tree: batched updates and batched
-  stratified sampling cost a handful of numpy calls per tree level, never a Python loop over items.
+* :class:`~sb3_branching.common.sum_tree.SumTree` (its own module): batched priority updates and stratified
+  sampling, compiled with numba (numpy fallback).
 * :class:`PrioritizedReplayBuffer`: a Stable-Baselines3 ``ReplayBuffer`` with proportional prioritisation
   (Schaul et al. 2016) and an optional lazy frame-stack storage for pixel observations that stores every frame
   once and rebuilds the stacks at sample time.
@@ -31,6 +31,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.preprocessing import get_obs_shape, is_image_space, is_image_space_channels_first
 from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_branching.common.sum_tree import SumTree
 
 __all__ = ["NStepSamples", "PrioritizedReplayBuffer", "PrioritizedReplayBufferSamples", "SumTree", "n_step_windows"]
 
@@ -105,214 +107,6 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     n_step: NStepSamples | None = None
 
 
-def _positive_min(values: np.ndarray) -> float:
-    """Smallest positive entry of a 1-D array (``inf`` if none); one reduction when all are positive."""
-    smallest = values.min()
-    if smallest > 0:
-        return float(smallest)
-    positive = values[values > 0]
-    return float(positive.min()) if positive.size else np.inf
-
-
-class SumTree:
-    """
-    A sum tree over ``capacity`` non-negative leaf values, vectorised with numpy, plus the smallest positive leaf.
-
-    Nodes have ``fanout`` children; levels are reduced until at most ``top_size`` nodes remain, and that top level
-    is searched with one ``cumsum`` + ``searchsorted`` (one level below the top up to ``fanout * top_size`` leaves,
-    two up to ``fanout**2 * top_size``). Every operation is batched and costs a few numpy calls per level:
-
-    * :meth:`update` writes the leaves and adds each leaf's change to its ancestors (``np.add.at``, exact for
-      repeated indices: the last value of a repeated leaf wins). Every ``rebuild_interval`` updates the inner levels
-      are recomputed from the leaves, so rounding never accumulates.
-    * :meth:`find` descends from the top with a prefix sum over each visited node's children.
-    * :meth:`min` is kept exactly: lowered on the fly, recomputed from the leaves (O(capacity)) only after the
-      current minimum leaf itself was raised or cleared.
-
-    Leaves with value 0 (empty or invalid entries) are never returned by :meth:`sample` and are ignored by :meth:`min`.
-
-    :param capacity: number of leaves
-    :param fanout: children per node
-    :param top_size: largest top level searched by a prefix sum
-    :param rebuild_interval: updates between exact recomputations of the inner levels
-    """
-
-    def __init__(self, capacity: int, fanout: int = 32, top_size: int = 4096, rebuild_interval: int = 10000):
-        if int(capacity) < 1:
-            raise ValueError(f"SumTree: capacity must be >= 1, got {capacity}")
-        if int(fanout) < 2:
-            raise ValueError(f"SumTree: fanout must be >= 2, got {fanout}")
-        if int(top_size) < 1:
-            raise ValueError(f"SumTree: top_size must be >= 1, got {top_size}")
-        if int(rebuild_interval) < 1:
-            raise ValueError(f"SumTree: rebuild_interval must be >= 1, got {rebuild_interval}")
-        self.capacity = int(capacity)
-        self.fanout = int(fanout)
-        self.top_size = int(top_size)
-        self.rebuild_interval = int(rebuild_interval)
-        sizes = []
-        n = self.capacity
-        while n > self.top_size:
-            n_pad = -(-n // self.fanout) * self.fanout
-            sizes.append(n_pad)
-            n = n_pad // self.fanout
-        sizes.append(n)
-        # Level 0 holds the leaves, the last level is the top. Block views are rebuilt on every call (cheap) rather
-        # than stored, so that pickling the tree keeps each level a single array.
-        self._sums = [np.zeros(s, dtype=np.float64) for s in sizes]
-        self._last_writer = np.zeros(sizes[0], dtype=np.int64)
-        self._min = np.inf
-        self._min_stale = False
-        self._n_updates = 0
-        self._cache: dict[tuple[str, int], np.ndarray] = {}
-
-    @property
-    def leaves(self) -> np.ndarray:
-        """The leaf values (read only: write through :meth:`update`)."""
-        return self._sums[0][: self.capacity]
-
-    def total(self) -> float:
-        """Sum of all leaves."""
-        return float(self._sums[-1].sum())
-
-    def min(self) -> float:
-        """Smallest positive leaf (``inf`` if none)."""
-        if self._min_stale:
-            positive = self.leaves[self.leaves > 0]
-            self._min = float(positive.min()) if positive.size else np.inf
-            self._min_stale = False
-        return float(self._min)
-
-    def rebuild(self) -> None:
-        """Recompute every inner level exactly from the leaves."""
-        k = self.fanout
-        for level in range(len(self._sums) - 1):
-            child = self._sums[level]
-            parent = self._sums[level + 1]
-            parent[:] = 0.0
-            parent[: len(child) // k] = child.reshape(-1, k).sum(axis=1)
-
-    def update(self, indices: np.ndarray, values: np.ndarray, keep_zeros: bool = False) -> None:
-        """
-        Set leaves ``indices`` to ``values`` (a repeated index takes one of its values: numpy assignment order, in
-        practice the last) and refresh their ancestors.
-
-        :param indices: leaf indices, shape ``(n,)``
-        :param values: new non-negative values, shape ``(n,)``
-        :param keep_zeros: leaves that are currently 0 stay 0 (invalid entries are not revived)
-        """
-        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        vals = np.asarray(values, dtype=np.float64).reshape(-1)
-        if idx.size == 0:
-            return
-        leaves = self._sums[0]
-        old = leaves[idx]
-        if keep_zeros:
-            vals = np.where(old > 0, vals, 0.0)
-        leaves[idx] = vals
-        new = leaves[idx]
-        # One change per distinct leaf: only the entry that wrote a leaf last carries its change.
-        order = self._arange(idx.size)
-        self._last_writer[idx] = order
-        delta = np.where(self._last_writer[idx] == order, new - old, 0.0)
-        k = self.fanout
-        parents = idx
-        for level in range(1, len(self._sums)):
-            parents = parents // k
-            np.add.at(self._sums[level], parents, delta)
-        if not self._min_stale:
-            if _positive_min(old) <= self._min:
-                # The current minimum leaf may have been raised or cleared.
-                lost = (old > 0) & (old <= self._min) & ((new > old) | (new <= 0))
-                self._min_stale = bool(lost.any())
-            if not self._min_stale:
-                self._min = min(self._min, _positive_min(new))
-        self._n_updates += 1
-        if self._n_updates % self.rebuild_interval == 0:
-            self.rebuild()
-
-    def _arange(self, n: int) -> np.ndarray:
-        out = self._cache.get(("arange", n))
-        if out is None:
-            out = self._cache[("arange", n)] = np.arange(n)
-        return out
-
-    def _prefix_buffer(self, n: int) -> np.ndarray:
-        """``(n, fanout + 1)`` scratch array for exclusive / inclusive prefix sums of ``n`` blocks."""
-        out = self._cache.get(("prefix", n))
-        if out is None:
-            out = self._cache[("prefix", n)] = np.zeros((n, self.fanout + 1))
-        return out
-
-    def _prefix_matrix(self) -> np.ndarray:
-        """``(fanout, fanout + 1)``: ``block @ M`` is ``[0, c_0, c_0 + c_1, ..., sum(c)]`` (a matmul beats cumsum)."""
-        out = self._cache.get(("matrix", 0))
-        if out is None:
-            k = self.fanout
-            out = self._cache[("matrix", 0)] = np.triu(np.ones((k, k + 1)), 1)
-        return out
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_cache"] = {}
-        return state
-
-    def find(self, values: np.ndarray, top_cumsum: np.ndarray | None = None) -> np.ndarray:
-        """
-        For each ``v`` in ``values`` (in ``[0, total)``), the leaf ``i`` with ``prefix(i) <= v < prefix(i + 1)``.
-
-        :param values: prefix-sum values, shape ``(n,)``
-        :param top_cumsum: ``np.cumsum`` of the top level, if the caller already has it
-        :return: leaf indices, shape ``(n,)``; values at the very top of a node's range may land on a zero leaf
-            through rounding (:meth:`sample` checks)
-        """
-        v = np.asarray(values, dtype=np.float64).reshape(-1)
-        top = self._sums[-1]
-        cs = np.cumsum(top) if top_cumsum is None else top_cumsum
-        idx = np.searchsorted(cs, v, side="right")
-        np.minimum(idx, len(top) - 1, out=idx)
-        v = v - (cs[idx] - top[idx])
-        if len(self._sums) > 1:
-            k = self.fanout
-            prefix = self._prefix_buffer(len(v))
-            inclusive = prefix[:, 1:]
-            matrix = self._prefix_matrix()
-            rows = self._arange(len(v))
-            for level in range(len(self._sums) - 2, -1, -1):
-                np.matmul(np.take(self._sums[level].reshape(-1, k), idx, axis=0), matrix, out=prefix)
-                j = (inclusive <= v[:, None]).view(np.int8).sum(axis=1, dtype=np.int64)
-                np.minimum(j, k - 1, out=j)
-                v -= prefix[rows, j]
-                idx = idx * k + j
-        return idx
-
-    def sample(self, batch_size: int, rng: Any = np.random) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Stratified proportional sampling: the range ``[0, total)`` is cut into ``batch_size`` equal segments and one
-        leaf is drawn uniformly (by value) in each.
-
-        :param batch_size: number of leaves
-        :param rng: source of uniform numbers (``np.random`` by default, so SB3's ``set_random_seed`` applies)
-        :return: leaf indices (with positive values) and their values
-        """
-        cs = np.cumsum(self._sums[-1])
-        total = float(cs[-1])
-        if not total > 0:
-            raise ValueError("SumTree.sample: every leaf is zero, there is nothing to sample")
-        u = (self._arange(batch_size) + rng.random(batch_size)) * (total / batch_size)
-        leaves = self.find(u, cs)
-        values = self._sums[0][leaves]
-        for _ in range(8):
-            if values.min() > 0:
-                return leaves, values
-            bad = ~(values > 0)
-            # Rounding at a node's upper edge: redraw those few uniformly over the whole range.
-            leaves[bad] = self.find(rng.random(int(bad.sum())) * total * (1.0 - 1e-9), cs)
-            values = self._sums[0][leaves]
-        self.rebuild()
-        raise RuntimeError("SumTree.sample: could not draw a leaf with positive priority (the tree was rebuilt)")
-
-
 def _stack_axis(space: spaces.Box) -> int:
     """Axis VecFrameStack stacks on, as seen after SB3's VecTransposeImage: channels of images, else the last."""
     if is_image_space(space, check_channels=False) and is_image_space_channels_first(space):
@@ -370,7 +164,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param frame_stack_axis: stacking axis of the observation (an int, or a ``{key: axis}`` mapping)
     :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``, at least
         ``2k + 2``)
-    :param tree_fanout: children per sum-tree node
+    :param tree_fanout: children per sum-tree node (default: :class:`~sb3_branching.common.sum_tree.SumTree`'s)
     :param demo_priority_eps: priority bonus of demonstration transitions (DQfD ``eps_d``, thesis: 0.01); the agent's
         is ``priority_eps`` (``eps_a``)
     :param n_step: ``n > 1``: batches also carry n-step returns (``samples.n_step``), computed at sample time
@@ -404,7 +198,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         frame_stack_keys: Sequence[str] | None = None,
         frame_stack_axis: int | dict[str, int] | None = None,
         frame_capacity: int | None = None,
-        tree_fanout: int = 32,
+        tree_fanout: int | None = None,
         demo_priority_eps: float = 0.01,
         n_step: int = 1,
         gamma: float = 0.99,
@@ -607,7 +401,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         arrays += [self.dones, self.timeouts, self._newest, self._nvalid]
         total = sum(a.nbytes for a in arrays)
         if self.tree is not None:
-            total += sum(a.nbytes for a in self.tree._sums) + self.tree._last_writer.nbytes
+            total += self.tree.nbytes
         if self._demo is not None:
             total += self._demo.nbytes()
         return int(total)
@@ -1008,7 +802,9 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         """A sum tree over the agent leaves plus the demonstration leaves (agent priorities kept)."""
         assert self.tree is not None
         n_demo = self.n_demonstrations
-        tree = SumTree(self.n_agent_leaves + n_demo, fanout=self.tree.fanout, top_size=self.tree.top_size)
+        tree = SumTree(
+            self.n_agent_leaves + n_demo, fanout=self.tree.fanout, top_size=self.tree.top_size, backend=self.tree.backend
+        )
         if keep_agent:
             agent = self.tree.leaves[: self.n_agent_leaves]
             alive = np.flatnonzero(agent > 0)
