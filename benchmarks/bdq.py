@@ -5,7 +5,7 @@ BDQ / prioritized replay benchmarks (issue 2/6). Prints figures and ratios measu
     on a one-branch (``Discrete``) env so both run. Target: ratio >= 0.9.
 (b) ``PrioritizedReplayBuffer`` sample + ``update_priorities`` time vs SB3 ``ReplayBuffer.sample`` (uniform) at 1e5
     and 1e6 entries, batch 32 and 256, for small vector observations (overhead-bound) and for 3x64x64 frames
-    (1e5 entries). Target: ratio <= 2.
+    (1e5 entries). Target: ratio <= 2. The last columns: the same with the sum tree's numpy fallback backend.
 (c) resident memory of the lazy frame-stack buffer (4 x 64x64x3 frames) vs the naive buffer (VecFrameStack
     observations stored as obs and next_obs), measured on a small buffer and extrapolated to 1e6 transitions.
 
@@ -169,8 +169,10 @@ def _sampling_case(label: str, obs_space: spaces.Box, size: int, n_calls: int, r
     action_space = spaces.Discrete(2)
     uniform = ReplayBuffer(size, obs_space, action_space, device="cpu")
     per = PrioritizedReplayBuffer(size, obs_space, action_space, device="cpu")
+    per_numpy = PrioritizedReplayBuffer(size, obs_space, action_space, device="cpu", tree_backend="numpy")
     _fill(uniform, rng)
     _fill(per, rng)
+    _fill(per_numpy, np.random.default_rng(0))
     for batch in (32, 256):
         calls = max(n_calls // (8 if obs_space.shape != (4,) else 1) // (batch // 32), 10)
         td = rng.random(batch)
@@ -179,6 +181,10 @@ def _sampling_case(label: str, obs_space: spaces.Box, size: int, n_calls: int, r
         def per_step(batch: int = batch, td: np.ndarray = td) -> None:
             data = per.sample(batch)
             per.update_priorities(data.indices, td)
+
+        def per_numpy_step(batch: int = batch, td: np.ndarray = td) -> None:
+            data = per_numpy.sample(batch)
+            per_numpy.update_priorities(data.indices, td)
 
         def per_sample(batch: int = batch, last: dict = last) -> None:
             last["data"] = per.sample(batch)
@@ -189,12 +195,13 @@ def _sampling_case(label: str, obs_space: spaces.Box, size: int, n_calls: int, r
         def uniform_sample(batch: int = batch) -> None:
             uniform.sample(batch)
 
-        t = interleaved({"uniform": uniform_sample, "per": per_step}, calls, repeats)
+        t = interleaved({"uniform": uniform_sample, "per": per_step, "numpy": per_numpy_step}, calls, repeats)
         t_sample = best_of(per_sample, calls, repeats)
         t_update = best_of(per_update, calls, repeats)
         print(
             f"  {label:22s} {size:9.0e} {batch:5d} {t['uniform'] * 1e6:9.1f} {t['per'] * 1e6:9.1f} "
-            f"{t['per'] / t['uniform']:6.2f}   ({t_sample * 1e6:.1f} / {t_update * 1e6:.1f})"
+            f"{t['per'] / t['uniform']:6.2f}   ({t_sample * 1e6:.1f} / {t_update * 1e6:.1f})   "
+            f"{t['numpy'] * 1e6:9.1f} {t['numpy'] / t['uniform']:6.2f}"
         )
 
 
@@ -207,7 +214,7 @@ def bench_sampling(quick: bool) -> None:
         ("frame 3x64x64 uint8", spaces.Box(0, 255, (3, 64, 64), np.uint8), 100_000),
     ]
     header = f"{'observation':22s} {'entries':>9s} {'batch':>5s} {'uniform':>9s} {'PER':>9s} {'ratio':>6s}"
-    print(f"  {header}   (PER sample / update)")
+    print(f"  {header}   (PER sample / update)   numpy tree, ratio")
     for label, obs_space, size in cases:
         _sampling_case(label, obs_space, size, n_calls, repeats)
         gc.collect()

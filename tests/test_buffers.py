@@ -213,9 +213,11 @@ def add_numbered(buffer: PrioritizedReplayBuffer, n: int, start: int = 0) -> Non
         )
 
 
-def test_sampling_frequencies_match_priorities():
+@pytest.mark.parametrize("tree_backend", BACKENDS)
+def test_sampling_frequencies_match_priorities(tree_backend):
     np.random.seed(0)
-    buffer = make_buffer(size=10, alpha=0.7)
+    buffer = make_buffer(size=10, alpha=0.7, tree_backend=tree_backend)
+    assert buffer.tree.backend == tree_backend
     add_numbered(buffer, 10)
     leaves = np.arange(10)
     td = np.linspace(0.1, 3.0, 10)
@@ -246,8 +248,9 @@ def test_uniform_mode_samples_valid_entries_uniformly():
     buffer.update_priorities(batch.indices, np.ones(40))  # a no-op
 
 
-def test_new_transitions_get_the_largest_priority_and_weights_are_normalised():
-    buffer = make_buffer(size=8, alpha=0.5, beta=0.4)
+@pytest.mark.parametrize("tree_backend", BACKENDS)
+def test_new_transitions_get_the_largest_priority_and_weights_are_normalised(tree_backend):
+    buffer = make_buffer(size=8, alpha=0.5, beta=0.4, tree_backend=tree_backend)
     add_numbered(buffer, 4)
     np.testing.assert_allclose(buffer.priorities()[:4], 1.0)
     buffer.update_priorities(np.array([0, 1, 2, 3]), np.array([[1.0, 2.0], [0.0, 0.5], [5.0, -4.0], [0.1, 0.0]]))

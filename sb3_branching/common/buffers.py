@@ -165,6 +165,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param frame_capacity: frames kept per env by the lazy storage (default ``rows + rows // 20 + 2k``, at least
         ``2k + 2``)
     :param tree_fanout: children per sum-tree node (default: :class:`~sb3_branching.common.sum_tree.SumTree`'s)
+    :param tree_backend: ``"numba"`` (compiled kernels), ``"numpy"`` or ``None`` (numba when it works)
     :param demo_priority_eps: priority bonus of demonstration transitions (DQfD ``eps_d``, thesis: 0.01); the agent's
         is ``priority_eps`` (``eps_a``)
     :param n_step: ``n > 1``: batches also carry n-step returns (``samples.n_step``), computed at sample time
@@ -199,6 +200,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         frame_stack_axis: int | dict[str, int] | None = None,
         frame_capacity: int | None = None,
         tree_fanout: int | None = None,
+        tree_backend: str | None = None,
         demo_priority_eps: float = 0.01,
         n_step: int = 1,
         gamma: float = 0.99,
@@ -273,7 +275,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self._dead_upto = np.zeros(n, dtype=np.int64)  # per env: rows added before this count have expired
 
         self.n_agent_leaves = rows * n
-        self.tree = SumTree(rows * n, fanout=tree_fanout) if self.prioritized else None
+        self.tree = SumTree(rows * n, fanout=tree_fanout, backend=tree_backend) if self.prioritized else None
         self._last_indices: np.ndarray | None = None
         self._demo: _DemoStorage | None = None
         self._warn_if_too_large()
