@@ -11,6 +11,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import (
     LinearSchedule,
@@ -449,11 +450,13 @@ class BDQ(OffPolicyAlgorithm):
     def _td_targets(self, next_obs: Any, rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | float) -> th.Tensor:
         """Per-branch double-Q targets ``(batch, n_branches)`` from ``next_obs`` (no gradient)."""
         with th.no_grad():
-            next_q_target = self.q_net_target.q_values(next_obs)
+            # preprocessed once for both networks (images scaled once)
+            next_obs = preprocess_obs(next_obs, self.q_net.observation_space, normalize_images=self.q_net.normalize_images)
+            next_q_target = self.q_net_target.q_values(next_obs, preprocessed=True)
             # Double Q: the online network picks a*_d, the target network evaluates it. (A batched online forward of
             # obs and next_obs was measured no faster on CPU, and slower for larger networks: its backward covers
             # both halves.)
-            next_q_online = self.q_net.q_values(next_obs) if self.double_q else next_q_target
+            next_q_online = self.q_net.q_values(next_obs, preprocessed=True) if self.double_q else next_q_target
             next_q = next_q_target.gather(-1, next_q_online.argmax(dim=-1, keepdim=True)).squeeze(-1)
             return branch_td_targets(rewards, dones, next_q, discounts, self.td_target)
 

@@ -8,6 +8,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -214,13 +215,16 @@ class BranchingQNetwork(BasePolicy):
             self.register_buffer("_padding", padding.reshape(-1), persistent=False)
             self._matrix_aggregation = True
 
-    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+    def q_values(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
         """
         :param obs: observations (tensors)
+        :param preprocessed: ``obs`` already went through SB3's ``preprocess_obs`` (images scaled, one-hot encoding):
+            the double-Q target preprocesses the next observations once for the online and the target network
         :return: ``(batch, n_branches, max_actions)`` Q-values, ``-inf`` at padding entries
         """
-        features = self.extract_features(obs, self.features_extractor)
-        out = self.heads.forward_padded(features)
+        if not preprocessed:
+            obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        out = self.heads.forward_padded(self.features_extractor(obs))
         if self._matrix_aggregation:
             q = th.addmm(self._padding, out.reshape(out.shape[0], -1), self._aggregation)
             return q.view(out.shape[0], self.n_branches, self.max_actions)
