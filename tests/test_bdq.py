@@ -367,6 +367,16 @@ def test_pixel_observations_and_lazy_frame_stacking():
     model.learn(80)
     batch = model.replay_buffer.sample(4)
     assert batch.observations["pov"].shape == (4, 12, 36, 36)
+    # double-Q targets on uint8 images: the next observations are preprocessed once for both networks, scaled once
+    with th.no_grad():
+        for p in model.q_net_target.parameters():
+            p.add_(0.1 * th.randn_like(p))
+        targets = model._td_targets(batch.next_observations, batch.rewards, batch.dones, model.gamma)
+        best = model.q_net.q_values(batch.next_observations).argmax(-1, keepdim=True)
+        next_q = model.q_net_target.q_values(batch.next_observations).gather(-1, best).squeeze(-1)
+        expected = batch.rewards + model.gamma * (1 - batch.dones) * next_q.mean(1, keepdim=True)
+    assert batch.next_observations["pov"].dtype == th.uint8
+    th.testing.assert_close(targets, expected.expand(-1, model.n_branches))
 
 
 def test_unsupported_action_spaces_and_bad_arguments():
