@@ -168,6 +168,12 @@ def test_sum_tree_rejects_bad_arguments():
     with pytest.raises(ValueError, match="2 indices but 3 values"):
         SumTree(10).update([0, 1], [1.0, 2.0, 3.0])
     for backend in BACKENDS:
+        tree = SumTree(10, fanout=4, top_size=2, backend=backend)  # 12 leaf slots: 10 and 11 are padding
+        for bad in ([10], [-1], [3, 12]):
+            with pytest.raises(ValueError, match=r"indices must be in \[0, 10\)"):
+                tree.update(bad, np.ones(len(bad)))
+        assert tree.total() == 0.0
+    for backend in BACKENDS:
         with pytest.raises(ValueError, match="nothing to sample"):
             SumTree(4, backend=backend).sample(2)
 

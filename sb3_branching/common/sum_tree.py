@@ -186,7 +186,7 @@ class SumTree:
         """
         Set leaves ``indices`` to ``values`` (a repeated index ends with its last value) and refresh their ancestors.
 
-        :param indices: leaf indices in ``[0, capacity)``, shape ``(n,)`` (not range-checked)
+        :param indices: leaf indices in ``[0, capacity)``, shape ``(n,)``
         :param values: new non-negative values, shape ``(n,)``
         :param keep_zeros: leaves that are currently 0 stay 0 (invalid entries are not revived)
         """
@@ -196,6 +196,8 @@ class SumTree:
             raise ValueError(f"SumTree.update: {idx.size} indices but {vals.size} values")
         if idx.size == 0:
             return
+        if idx.min() < 0 or idx.max() >= self.capacity:  # the compiled kernel does not bounds-check
+            raise ValueError(f"SumTree.update: indices must be in [0, {self.capacity}), got {idx.min()}..{idx.max()}")
         if self.backend == "numba":
             self._min, stale = _compiled().update(
                 self._flat, self._offsets, self.fanout, idx, vals, keep_zeros, self._min, self._min_stale
