@@ -176,6 +176,8 @@ def test_sum_tree_rejects_bad_arguments():
     for backend in BACKENDS:
         with pytest.raises(ValueError, match="nothing to sample"):
             SumTree(4, backend=backend).sample(2)
+        with pytest.raises(ValueError, match="batch_size must be >= 1"):
+            SumTree(4, backend=backend).sample(0)
 
 
 def test_sum_tree_falls_back_to_numpy_without_a_working_numba(monkeypatch):
@@ -288,8 +290,11 @@ def test_update_priorities_rejects_bad_input():
         buffer.update_priorities(np.array([0, 1]), np.array([1.0, np.nan]))
     with pytest.raises(ValueError, match="2 indices but 3"):
         buffer.update_priorities(np.array([0, 1]), np.ones(3))
+    before, highest = buffer.priorities().copy(), buffer.max_priority
     with pytest.raises(ValueError, match="leaf ids"):
-        buffer.update_priorities(np.array([0, 100]), np.ones(2))
+        buffer.update_priorities(np.array([0, 100]), np.full(2, 50.0))
+    np.testing.assert_array_equal(buffer.priorities(), before)  # a rejected call changes nothing
+    assert buffer.max_priority == highest
     with pytest.raises(ValueError, match="shape"):
         buffer.update_priorities(np.array([0]), np.ones((1, 2, 2)))
     buffer.update_priorities(th.tensor([0, 1]), th.tensor([[0.5, 0.5], [1.0, 1.0]]))  # tensors are fine

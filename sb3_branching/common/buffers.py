@@ -276,7 +276,6 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
         self.n_agent_leaves = rows * n
         self.tree = SumTree(rows * n, fanout=tree_fanout, backend=tree_backend) if self.prioritized else None
-        self._last_indices: np.ndarray | None = None
         self._demo: _DemoStorage | None = None
         self._warn_if_too_large()
 
@@ -619,7 +618,6 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     def _samples_of_leaves(
         self, leaves: np.ndarray, env: VecNormalize | None, weights: np.ndarray | None
     ) -> PrioritizedReplayBufferSamples:
-        self._last_indices = leaves  # update_priorities(samples.indices, ...) trusts these without a range check
         if self._demo is None:
             rows, envs = self._leaves_to_storage(leaves)
             return self._get_samples_at(rows, envs, env, weights=weights, leaves=leaves)
@@ -846,12 +844,9 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         highest = float(priorities.max())
         if not np.isfinite(highest):  # NaN or inf anywhere shows up in the max
             raise ValueError("update_priorities: td_errors contain NaN or infinite values")
-        if indices is not self._last_indices and (idx.min() < 0 or idx.max() >= self.tree.capacity):
-            raise ValueError(
-                f"update_priorities: indices must be leaf ids in [0, {self.tree.capacity}), got {idx.min()}..{idx.max()}"
-            )
-        self.max_priority = max(self.max_priority, highest)
+        # the tree checks the index range before it writes anything
         self.tree.update(idx, priorities**self.alpha if self.alpha != 1.0 else priorities, keep_zeros=True)
+        self.max_priority = max(self.max_priority, highest)
 
     def priorities(self) -> np.ndarray:
         """Current priorities ``p_i`` (not raised to ``alpha``) per leaf; 0 for empty or invalid entries."""

@@ -197,7 +197,9 @@ class SumTree:
         if idx.size == 0:
             return
         if idx.min() < 0 or idx.max() >= self.capacity:  # the compiled kernel does not bounds-check
-            raise ValueError(f"SumTree.update: indices must be in [0, {self.capacity}), got {idx.min()}..{idx.max()}")
+            raise ValueError(
+                f"SumTree.update: indices must be in [0, {self.capacity}) (leaf ids), got {idx.min()}..{idx.max()}"
+            )
         if self.backend == "numba":
             self._min, stale = _compiled().update(
                 self._flat, self._offsets, self.fanout, idx, vals, keep_zeros, self._min, self._min_stale
@@ -278,14 +280,14 @@ class SumTree:
         :param rng: source of uniform numbers (``np.random`` by default, so SB3's ``set_random_seed`` applies)
         :return: leaf indices (with positive values) and their values
         """
+        if int(batch_size) < 1:
+            raise ValueError(f"SumTree.sample: batch_size must be >= 1, got {batch_size}")
         if self.backend == "numba":
             leaves = np.empty(batch_size, dtype=np.int64)
             values = np.empty(batch_size, dtype=np.float64)
             total = _compiled().sample(self._flat, self._offsets, self.fanout, rng.random(batch_size), leaves, values)
             if not total > 0:
                 raise ValueError("SumTree.sample: every leaf is zero, there is nothing to sample")
-            if values.min() > 0:
-                return leaves, values
             redraw = self.find
         else:
             cs = np.cumsum(self.levels[-1])
