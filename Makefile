@@ -9,13 +9,13 @@ MINERL_VENV ?= .venv-minerl
 MINERL_PY := $(MINERL_VENV)/bin/python
 MINERL_STAMP := $(MINERL_VENV)/.installed
 
-.PHONY: install test test-minerl test-slow test-ray lint train bench bench-vec-env clean
+.PHONY: install test test-minerl test-slow test-ray lint docs train bench bench-vec-env wheel-check clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[test,vizdoom,minerl-data,zoo,ray]"
+	$(PIP) install -q -e ".[test,vizdoom,minerl-data,zoo,ray,docs]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -54,6 +54,11 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check sb3_branching tests benchmarks examples
 	$(PY) -m mypy sb3_branching
 
+## The documentation (Sphinx, docs/ -> docs/_build/html), warnings as errors; needs the docs extra
+## (pip install -e ".[docs]"), no network.
+docs: $(STAMP)
+	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
+
 ## Train the default job and save a zip under logs/.
 train: $(STAMP)
 	$(PY) -m sb3_branching.quickstart --out logs/
@@ -63,7 +68,12 @@ bench: $(STAMP)
 
 ## Dummy / Subproc / Ray VecEnvs (Doom, and a MineRL-like 20 ms step over 1-8 actors), in a private network namespace.
 bench-vec-env: $(STAMP)
-	$(RAY_NAMESPACE) $(PY) benchmarks/vec_env.py
+	OMP_NUM_THREADS=1 $(RAY_NAMESPACE) $(PY) benchmarks/vec_env.py
+
+## Build the sdist and wheel, twine check them, install the wheel into a fresh venv outside the checkout and
+## train / enjoy / report from there (scripts/wheel_check.sh).
+wheel-check: $(STAMP)
+	PYTHON=$(abspath $(PY)) bash scripts/wheel_check.sh
 
 clean:
 	rm -rf $(VENV) $(MINERL_VENV) .pytest_cache .ruff_cache *.egg-info

@@ -5,7 +5,7 @@ thesis network (``preset="thesis"``), and ``precision="bf16"`` against float32, 
 Sections (``--sections``; 3 seeds each, ``--seeds``):
 
 * ``network``: DoomNavigateDense-v0, ``--steps`` env steps (default 150,000), stock PPO + BranchingPolicy
-  (the ``hyperparams/ppo.yml`` entry) and BPPO (``hyperparams/bppo.yml``), each with the default and the thesis
+  (the ``sb3_branching/hyperparams/ppo.yml`` entry) and BPPO (``bppo.yml``), each with the default and the thesis
   network. The default must not learn worse per env step.
 * ``precision``: BPPO with the thesis network in bf16 on DoomNavigateDense-v0 (same budget; its float32 twin is the
   ``network`` section's ``bppo-thesis``), and BPPO fp32 / bf16 on the toy task with pixels
@@ -137,7 +137,7 @@ def _hyperparams(job: Job) -> tuple[dict[str, Any], dict[str, Any]]:
     entry["policy_kwargs"] = {**policy_kwargs, **job.policy_kwargs}
     if job.env_id == TOY_PIXELS:
         entry["policy"] = "MultiInputPolicy"  # the toy entry's MlpPolicy on the Dict observations of its pixel twin
-    if "." in str(entry.get("policy", "")):  # a class path (hyperparams/ppo.yml: sb3_branching.BranchingPolicy)
+    if "." in str(entry.get("policy", "")):  # a class path (ppo.yml: sb3_branching.BranchingPolicy)
         module, name = entry["policy"].rsplit(".", 1)
         entry["policy"] = getattr(importlib.import_module(module), name)
     return entry, zoo_keys
@@ -367,12 +367,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--checkpoint-every", type=int, default=25_000, help="env steps between checkpoints")
     parser.add_argument("--workers", type=int, default=2, help="jobs at a time (one core each)")
     parser.add_argument("--only", default=None, help="only jobs whose name contains this")
+    parser.add_argument("--skip", nargs="+", default=[], help="leave out jobs whose name contains any of these")
     args = parser.parse_args(argv)
     job_list = jobs(args.sections, args.seeds, args.steps, args.toy_steps, args.checkpoint_every)
     for job in job_list:
         job.extra["root"] = args.root
     if args.only:
         job_list = [j for j in job_list if args.only in j.name]
+    job_list = [j for j in job_list if not any(part in j.name for part in args.skip)]
     failed = 0
     if args.step == "list":
         for job in job_list:

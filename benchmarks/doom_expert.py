@@ -1,12 +1,14 @@
 """
 Return of the scripted ViZDoom experts (and of a uniformly random policy, for scale): the navigation expert's
-success rate and return (``--task navigate``, the default), or the attack expert's kills (``--task attack``).
+success rate and return (``--task navigate``, the default), the attack expert's kills (``--task attack``), or the
+chop expert's logs and success rate on the sparse Treechop analog (``--task chop``).
 
 Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/doom_expert.py --episodes 50 --seed 0
     python benchmarks/doom_expert.py --env sb3_branching/DoomNavigate-v0 --random-episodes 0
     OMP_NUM_THREADS=1 python benchmarks/doom_expert.py --task attack --episodes 30 --seed 0
+    OMP_NUM_THREADS=1 python benchmarks/doom_expert.py --task chop --episodes 100 --seed 0
 """
 
 from __future__ import annotations
@@ -20,9 +22,13 @@ import numpy as np
 
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching.common.evaluation import rollout_episodes
-from sb3_branching.envs.vizdoom import DoomAttackExpert, DoomNavigateExpert
+from sb3_branching.envs.vizdoom import DoomAttackExpert, DoomChopExpert, DoomNavigateExpert
 
-DEFAULT_ENVS = {"navigate": "sb3_branching/DoomNavigateDense-v0", "attack": "sb3_branching/DoomAttack-v0"}
+DEFAULT_ENVS = {
+    "navigate": "sb3_branching/DoomNavigateDense-v0",
+    "attack": "sb3_branching/DoomAttack-v0",
+    "chop": "sb3_branching/DoomChop-v0",
+}
 
 
 class _EpisodeKills(gym.Wrapper):
@@ -92,7 +98,10 @@ def main() -> None:
     parser.add_argument("--env", default=None, help="a DoomNavigate / DoomAttack env id (default: the task's)")
     parser.add_argument("--episodes", type=int, default=50, help="expert episodes")
     parser.add_argument(
-        "--random-episodes", type=int, default=None, help="random-policy episodes (0: skip; default 10, attack: --episodes)"
+        "--random-episodes",
+        type=int,
+        default=None,
+        help="random-policy episodes (0: skip; default 10, attack and chop: --episodes)",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", type=float, default=0.0, help="expert's random-action probability")
@@ -103,11 +112,14 @@ def main() -> None:
     env_id = args.env or DEFAULT_ENVS[args.task]
     random_episodes = args.random_episodes
     if random_episodes is None:
-        random_episodes = args.episodes if args.task == "attack" else 10
+        random_episodes = args.episodes if args.task in ("attack", "chop") else 10
     kwargs: dict[str, Any] = {"frame_skip": args.frame_skip, "turn_limit": args.turn_limit}
     if args.task == "attack":
         env: gym.Env = _EpisodeKills(gym.make(env_id, expert_info=True, **kwargs))
         expert: Callable[[gym.Env], Any] = DoomAttackExpert(noise=args.noise, seed=args.seed)
+    elif args.task == "chop":
+        env = gym.make(env_id, **kwargs)
+        expert = DoomChopExpert(noise=args.noise, seed=args.seed)
     else:
         env = gym.make(env_id, **kwargs)
         expert = DoomNavigateExpert(noise=args.noise, seed=args.seed)

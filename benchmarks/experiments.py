@@ -1,6 +1,7 @@
 """
 The thesis' experiments (4.4: Tables 4.1/4.2, Figures 4.7-4.11) on the ViZDoom tasks, through the same code path a
-MineRL user runs: ``python -m sb3_branching train`` with the entries of ``hyperparams/`` (only the env id differs).
+MineRL user runs: ``python -m sb3_branching train`` with the entries of ``sb3_branching/hyperparams/`` (only the env
+id differs).
 
 Steps (each resumable: finished jobs are skipped, so an interrupted run continues where it stopped)::
 
@@ -47,7 +48,7 @@ MAIN_MODELS = [
 ]
 REDUCED_MODELS = [("bppo-reduced", "bppo", "reduced", False), ("bppo-demo-reduced", "bppo", "demo-reduced", True)]
 ABLATION_MODELS = [("bppo-joint", "bppo", "joint", False), ("bppo-fixed-std", "bppo", "fixed-std", False)]
-#: stock PPO with this package's BranchingPolicy (the hyperparams/ppo.yml entries), one seed per task
+#: stock PPO with this package's BranchingPolicy (the sb3_branching/hyperparams/ppo.yml entries), one seed per task
 EXTRA_MODELS = [("ppo-branching", "ppo", None, False)]
 #: the thesis' name of each model above, in the tables and plots (the report adds " (reduced)" for the runs on the
 #: reduced action space, which it recognises by their ReduceActionDims wrapper)

@@ -4,8 +4,8 @@ Throughput of ``learn()`` (issue 2/6): every figure against baselines measured i
 (a) Default network: stock PPO + ``BranchingPolicy`` and BPPO with the default (``preset="sb3"``) network against
     stock ``PPO("MultiInputPolicy")`` on the all-continuous relaxation (``ContinuousRelaxation``) of the same task.
     Target: >= 0.95x. ``--thesis-network`` adds the same comparison at the thesis network's size (``preset="thesis"``
-    against a stock PPO of the same size), and the Doom tasks a BDQ row (the hyperparams/bdq.yml settings).
-(b) BPPO with ``preset="thesis"`` on DoomNavigateDense-v0 (the hyperparams/bppo.yml settings: rollouts of 1,024
+    against a stock PPO of the same size), and the Doom tasks a BDQ row (the sb3_branching/hyperparams/bdq.yml settings).
+(b) BPPO with ``preset="thesis"`` on DoomNavigateDense-v0 (the sb3_branching/hyperparams/bppo.yml settings: rollouts of 1,024
     transitions, T = 8, 4 epochs of batch 64): float32, one env, one torch thread (the configuration of the thesis
     experiments) against bf16, batched rollouts (``n_envs`` envs of ``1024 / n_envs`` steps each: the same rollout
     size and N x T = 128 x 8 segments) in a ``DummyVecEnv`` or a ``SubprocVecEnv``, and 2 torch threads. Target:
@@ -51,7 +51,7 @@ TASK_TITLES = {
     "doom-attack": "DoomAttack-v0, 64x64x3 pov, 10 branches",
 }
 VEC_ENVS: dict[str, type[VecEnv]] = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
-#: rollout and update sizes of the Doom entries of hyperparams/bppo.yml (a rollout of ROLLOUT transitions)
+#: rollout and update sizes of the Doom entries of sb3_branching/hyperparams/bppo.yml (a rollout of ROLLOUT transitions)
 ROLLOUT = 1024
 DOOM_PPO = dict(batch_size=64, n_epochs=4, learning_rate=2.5e-4, gamma=0.99, clip_range=0.2, ent_coef=0.01)
 
@@ -202,8 +202,8 @@ def network_configs(task: str, thesis_network: bool) -> list[Config]:
             Config("BPPO (preset=thesis)", lambda: BPPO("MultiInputPolicy", make_env(task), **thesis, **kwargs)),
         ]
     if task in DOOM_IDS:
-        # BDQ as in hyperparams/bdq.yml (prioritized replay, one gradient step per 8 env steps, batch 32), without the
-        # frame stack; SB3's DQN has no MultiDiscrete support: BDQ against DQN is benchmarks/bdq.py
+        # BDQ as in sb3_branching/hyperparams/bdq.yml (prioritized replay, one gradient step per 8 env steps, batch 32),
+        # without the frame stack; SB3's DQN has no MultiDiscrete support: BDQ against DQN is benchmarks/bdq.py
         configs.append(
             Config(
                 "BDQ (PER, train_freq 8, default network)",
@@ -224,7 +224,7 @@ def network_configs(task: str, thesis_network: bool) -> list[Config]:
 
 # --- (b) BPPO preset="thesis": bf16 and batched rollouts --------------------------------------------------------------
 def bppo_thesis(precision: str, n_envs: int, vec_env: str) -> BPPO:
-    """BPPO with the thesis network and the hyperparams/bppo.yml Doom settings, on ``n_envs`` navigation envs."""
+    """BPPO with the thesis network and the sb3_branching/hyperparams/bppo.yml Doom settings, on ``n_envs`` navigation envs."""
     venv = make_vec_env(
         DOOM_IDS["doom-navigate"], n_envs=n_envs, seed=0, vec_env_cls=VEC_ENVS[vec_env], wrapper_class=HybridActionWrapper
     )

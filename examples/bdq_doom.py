@@ -3,7 +3,7 @@
     python examples/bdq_doom.py --timesteps 20000
 
 Same from the shell: python -m sb3_branching train --algo bdq --env sb3_branching/DoomNavigateDense-v0
-(BDQ_DEMO / DQfD: add --demos data/ once BDQ has its demonstration support; see hyperparams/bdq.yml).
+(BDQ_DEMO / DQfD: add --demos data/ once BDQ has its demonstration support; see sb3_branching/hyperparams/bdq.yml).
 With Minecraft: sb3_branching/MineRLNavigateDense-v0 with bins=36 (36 points over [-180, 180], thesis 4.3).
 """
 

@@ -1,6 +1,6 @@
 """
 Learning from demonstrations as one training callback, for either algorithm of the package: the ``callback`` that
-the demonstration variants of ``hyperparams/*.yml`` name (BPPO_DEMO, thesis 4.2.3; BDQ_DEMO / DQfD, thesis 4.3.2).
+the demonstration variants of ``sb3_branching/hyperparams/*.yml`` name (BPPO_DEMO, thesis 4.2.3; BDQ_DEMO/DQfD, thesis 4.3.2).
 
 It sits above both algorithm packages (it dispatches on what the model offers) and above the MineRL dataset reader
 it loads the demonstrations with; neither algorithm imports it.
@@ -27,7 +27,8 @@ class LearnFromDemonstrations(CallbackList):
     training env's wrappers), then:
 
     * models with ``set_demonstrations`` (:class:`~sb3_branching.BDQ`, DQfD): the demonstrations go into the replay
-      buffer for the whole training, then ``model.pretrain(gradient_steps=pretrain_steps, batch_size=batch_size)``;
+      buffer for the whole training, then ``model.pretrain(gradient_steps=pretrain_steps, batch_size=batch_size)``,
+      which ends the entry's ``learning_starts`` warm-up (the pretrained network acts from the first env step);
       ``every_episodes`` must be 0 (the DQfD loss weights are BDQ keyword arguments of the entry);
     * actor-critic models (:class:`~sb3_branching.BPPO`, stock PPO/A2C with ``BranchingPolicy``):
       ``model.pretrain(demos, gradient_steps=pretrain_steps, batch_size=batch_size)`` (behaviour cloning; skipped

@@ -1,14 +1,16 @@
 """
-``python -m sb3_branching {train,enjoy,report}``: rl-zoo3's training with this package's algorithms, test episodes,
-and thesis-style tables and plots. rl-zoo3 is extended only through what it offers (``rl_zoo3.ALGOS``, its
-``ExperimentManager`` behind ``rl_zoo3.train``, ``get_model_path``, ``get_saved_hyperparams``, ``create_test_env``).
+``python -m sb3_branching {train,enjoy,report,record-video}``: rl-zoo3's training with this package's algorithms,
+test episodes, thesis-style tables and plots, and videos. rl-zoo3 is extended only through what it offers
+(``rl_zoo3.ALGOS``, its ``ExperimentManager`` behind ``rl_zoo3.train``, ``get_model_path``, ``get_saved_hyperparams``,
+``create_test_env``).
 
 * ``train``: registers ``bppo`` and ``bdq`` in ``rl_zoo3.ALGOS`` and hands the command line to
   ``rl_zoo3.train.train()`` (as ``python -m rl_zoo3.train`` does), so every zoo flag works (``--algo``, ``--env``,
   ``-conf``, ``-n``, ``--seed``, ``--eval-freq``, ``--save-freq``, ``-f``, ``--tensorboard-log``, ``-params``,
-  ``--progress``, ``-optimize``, ...). Hyperparameters default to ``hyperparams/<algo>.yml`` of this project. Before
-  anything is created, the entry, ``-params`` and the ``*-kwargs`` flags are checked (:func:`check_hyperparams`):
-  a bad one is a :class:`CLIError` naming it, and no run folder is left behind. Extra flags:
+  ``--progress``, ``-optimize``, ...). Hyperparameters default to the packaged ``sb3_branching/hyperparams/<algo>.yml``
+  (:func:`~sb3_branching.zoo.default_hyperparams_file`; ``-conf FILE`` overrides it). Before anything is created,
+  the entry, ``-params`` and the ``*-kwargs`` flags are checked (:func:`check_hyperparams`): a bad one is a
+  :class:`CLIError` naming it, and no run folder is left behind. Extra flags:
 
   - ``--variant NAME``: use the entry ``"<env id>:<NAME>"`` (e.g. ``reduced``, ``demo``, ``demo-reduced``)
   - ``--demos DIR``: the demonstration dataset (MineRL format) of the entry's
@@ -24,6 +26,10 @@ and thesis-style tables and plots. rl-zoo3 is extended only through what it offe
   ``<run>/tests/<name>/`` for ``report``. ``--test-name NAME`` (default: the env name plus any ``--env-kwargs``),
   ``--render`` (off by default: the ViZDoom and toy envs have no ``human`` mode).
 * ``report RUN_DIRS... --out DIR``: :func:`sb3_branching.report.write_report`.
+* ``record-video``: loads a run as ``enjoy`` does and writes an mp4 of ``-n`` steps to ``-o DIR`` (default
+  ``<run>/videos/``) with SB3's ``VecVideoRecorder``, as rl-zoo3's ``record_video`` (which is a script, not a function
+  taking this package's algorithms); ``--frame-strip PATH.png`` also writes ``--frames`` frames of it in one row
+  (:mod:`sb3_branching.video`).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -70,6 +77,7 @@ __all__ = [
     "enjoy",
     "main",
     "play_episodes",
+    "record_video",
     "register_algorithms",
     "report",
     "resolve_hyperparams",
@@ -134,7 +142,8 @@ def train(argv: Sequence[str] | None = None) -> None:
             "  --n-envs N       number of envs (overrides the entry's n_envs)\n"
             "  --envs-per-actor N, --ray-address ADDRESS, --ray-kwargs KEY:VALUE ...\n"
             "                   RayVecEnv arguments (with --vec-env ray; also the entry's ray_vec_env_kwargs)\n"
-            "  -conf defaults to this project's hyperparams/<algo>.yml.\n\nrl-zoo3 flags:"
+            "  -conf FILE       hyperparameter file (default: the packaged sb3_branching/hyperparams/<algo>.yml)\n\n"
+            "rl-zoo3 flags:"
         )
         _run_zoo_train(["--help"])
         return
@@ -182,14 +191,10 @@ def train(argv: Sequence[str] | None = None) -> None:
             os.unlink(tmp)
 
 
-# --- enjoy ----------------------------------------------------------------------------------------------------------
-def _enjoy_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=f"{PROG} enjoy",
-        description="Play a trained run's test episodes; each finished one is logged (Monitor format) to "
-        "<run>/tests/<name>/ for report.",
-        allow_abbrev=False,
-    )
+# --- trained runs (enjoy, record-video) -----------------------------------------------------------------------------
+def _run_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """The flags of a command that loads a trained run and plays it (rl-zoo3's ``enjoy``/``record_video`` names)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description, allow_abbrev=False)
     add = parser.add_argument
     add("--algo", required=True, help="algorithm of the run (bppo, bdq, ppo, a2c, ...)")
     add("--env", required=True, help="gymnasium id the run was trained on")
@@ -198,24 +203,18 @@ def _enjoy_parser() -> argparse.ArgumentParser:
     add("--load-best", action="store_true", help="load best_model.zip (written with --eval-freq)")
     add("--load-checkpoint", type=int, metavar="STEPS", help="load the checkpoint rl_model_STEPS_steps.zip")
     add("--load-last-checkpoint", action="store_true", help="load the latest checkpoint")
-    add("--episodes", type=int, metavar="N", help="play N episodes (with it, -n is a step cap)")
-    add("-n", "--n-timesteps", type=int, help="env steps to play (default: 1000 without --episodes, else no cap)")
     add("--n-envs", type=int, default=1, help="envs played at once")
     add("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="env constructor arguments (Python literals)")
-    add("--test-name", help="name of the test log folder (default: env name + --env-kwargs)")
-    add("--reward-log", default="", metavar="DIR", help="log the test episodes to DIR instead")
     add("--seed", type=int, default=0, help="seed of the test envs")
     add("--deterministic", action="store_true", help="deterministic actions (the default except on Atari/MiniGrid)")
     add("--stochastic", action="store_true", help="sample the actions")
     add("--norm-reward", action="store_true", help="normalise rewards (runs trained with VecNormalize)")
-    add("--render", action="store_true", help="render (human mode)")
-    add("--no-render", action="store_true", help=argparse.SUPPRESS)  # rl-zoo3's flag: not rendering is the default
+    add("--no-render", action="store_true", help=argparse.SUPPRESS)  # rl-zoo3's flag: no extra render() here
     add("--custom-objects", action="store_true", help=argparse.SUPPRESS)  # rl-zoo3's flag: always on here
     add("--gym-packages", nargs="+", default=[], help="modules to import (they register env ids)")
     add("--device", default="auto", help="PyTorch device")
     add("--num-threads", type=int, default=-1, help="PyTorch threads (-1: the default)")
-    add("-P", "--progress", action="store_true", help="progress bar")
-    add("--verbose", type=int, default=1, help="0: quiet, 1: episodes and statistics")
+    add("--verbose", type=int, default=1, help="0: quiet, 1: what was loaded and written")
     return parser
 
 
@@ -280,6 +279,124 @@ def _load_for_test(
         return algorithm.load(model_path, custom_objects=custom_objects, device=device, **kwargs)
     except ModelLoadError as exc:  # a damaged zip: one line, exit 2
         raise CLIError(str(exc)) from None
+
+
+@dataclass
+class _TrainedRun:
+    """
+    A trained run as ``enjoy`` and ``record-video`` play it.
+
+    :param algorithm: the algorithm class of ``--algo``
+    :param gym_id: the env id
+    :param name_prefix: rl-zoo3's name of the model (``final-model-<algo>-<env>``, ``best-model-...``, ...)
+    :param model_path: the model zip
+    :param run_dir: the run folder (``<folder>/<algo>/<env>_<id>``)
+    :param hyperparams: the saved config for ``create_test_env`` (``env_kwargs``, ``monitor_kwargs`` taken out)
+    :param stats_path: the ``VecNormalize`` statistics folder, or ``None``
+    :param env_kwargs: the env kwargs of the training run, updated with ``--env-kwargs``
+    :param cli_env_kwargs: the ``--env-kwargs``
+    :param info_keywords: the ``info_keywords`` of the config's ``monitor_kwargs``
+    :param deterministic: whether to act deterministically (``--deterministic``/``--stochastic``, rl-zoo3's default)
+    """
+
+    algorithm: type[BaseAlgorithm]
+    gym_id: str
+    name_prefix: str
+    model_path: str
+    run_dir: str
+    hyperparams: dict[str, Any]
+    stats_path: str | None
+    env_kwargs: dict[str, Any]
+    cli_env_kwargs: dict[str, Any]
+    info_keywords: tuple[str, ...]
+    deterministic: bool
+
+
+def _find_run(args: argparse.Namespace) -> _TrainedRun:
+    """
+    The run of :func:`_run_parser`'s flags: ``rl_zoo3.utils.get_model_path`` and ``get_saved_hyperparams``.
+
+    :param args: the parsed flags
+    :return: the run
+    :raises CLIError: for an unknown algorithm or env id, bad ``--env-kwargs``, ``--n-envs < 1``, a missing run folder
+        or model (naming the path)
+    """
+    from huggingface_sb3 import EnvironmentName
+    from rl_zoo3 import get_saved_hyperparams
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import get_model_path
+
+    if args.n_envs < 1:
+        raise CLIError(f"--n-envs must be >= 1, got {args.n_envs}")
+    algorithm = algorithm_class(args.algo)
+    import_gym_packages(args.gym_packages)
+    check_env_id(args.env)
+    cli_env_kwargs = _literal_items(args.env_kwargs, "--env-kwargs")
+    env_name = EnvironmentName(args.env)
+    checkpoint = None if args.load_checkpoint is None else str(args.load_checkpoint)
+    try:
+        name_prefix, model_path, run_dir = get_model_path(
+            args.exp_id, args.folder, args.algo, env_name, args.load_best, checkpoint, args.load_last_checkpoint
+        )
+    except (AssertionError, ValueError) as exc:
+        hint = " (--exp-id 0 takes the latest run; pass --exp-id N for another)" if args.exp_id == 0 else ""
+        raise CLIError(f"{exc}{hint}") from None
+    params_dir = os.path.join(run_dir, env_name)
+    hyperparams, stats_path = get_saved_hyperparams(params_dir, norm_reward=args.norm_reward, test_mode=True)
+    env_kwargs = {**_test_env_kwargs(hyperparams, params_dir), **cli_env_kwargs}
+    info_keywords = _info_keywords(hyperparams, os.path.join(params_dir, "config.yml"))
+    atari_like = ExperimentManager.is_atari(env_name.gym_id) or ExperimentManager.is_minigrid(env_name.gym_id)
+    deterministic = not (args.stochastic or (atari_like and not args.deterministic))
+    return _TrainedRun(
+        algorithm, env_name.gym_id, name_prefix, model_path, run_dir, hyperparams, stats_path, env_kwargs,
+        cli_env_kwargs, info_keywords, deterministic,
+    )  # fmt: skip
+
+
+def _test_env(run: _TrainedRun, args: argparse.Namespace, should_render: bool = False, **env_kwargs: Any) -> Any:
+    """
+    The run's test VecEnv: ``rl_zoo3.create_test_env`` with the saved config (wrappers, frame stacking,
+    ``VecNormalize`` statistics), after ``--num-threads`` and ``--seed`` are applied.
+
+    :param run: the run
+    :param args: the parsed flags of :func:`_run_parser`
+    :param should_render: rl-zoo3's ``should_render`` (``render_mode="human"`` unless ``env_kwargs`` names one)
+    :param env_kwargs: env kwargs on top of the run's
+    :return: the VecEnv (its episodes are not logged: ``log_dir=None``)
+    """
+    import torch as th
+    from rl_zoo3 import create_test_env
+    from stable_baselines3.common.utils import set_random_seed
+
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
+    set_random_seed(args.seed)
+    return create_test_env(
+        run.gym_id,
+        n_envs=args.n_envs,
+        stats_path=run.stats_path,
+        seed=args.seed,
+        log_dir=None,
+        should_render=should_render,
+        hyperparams=run.hyperparams,
+        env_kwargs={**run.env_kwargs, **env_kwargs},
+    )
+
+
+# --- enjoy ----------------------------------------------------------------------------------------------------------
+def _enjoy_parser() -> argparse.ArgumentParser:
+    parser = _run_parser(
+        f"{PROG} enjoy",
+        "Play a trained run's test episodes; each finished one is logged (Monitor format) to <run>/tests/<name>/ for report.",
+    )
+    add = parser.add_argument
+    add("--episodes", type=int, metavar="N", help="play N episodes (with it, -n is a step cap)")
+    add("-n", "--n-timesteps", type=int, help="env steps to play (default: 1000 without --episodes, else no cap)")
+    add("--test-name", help="name of the test log folder (default: env name + --env-kwargs)")
+    add("--reward-log", default="", metavar="DIR", help="log the test episodes to DIR instead")
+    add("--render", action="store_true", help="render (human mode)")
+    add("-P", "--progress", action="store_true", help="progress bar")
+    return parser
 
 
 def play_episodes(
@@ -358,64 +475,30 @@ def enjoy(argv: Sequence[str] | None = None) -> str:
     :raises CLIError: for a bad flag value, an unknown algorithm or env id, a run folder without the model asked
         for, or a damaged model zip (:class:`~sb3_branching.ModelLoadError`: naming it; no test log is written)
     """
-    import torch as th
-    from huggingface_sb3 import EnvironmentName
-    from rl_zoo3 import create_test_env, get_saved_hyperparams
-    from rl_zoo3.exp_manager import ExperimentManager
-    from rl_zoo3.utils import get_model_path
     from stable_baselines3.common.monitor import ResultsWriter
-    from stable_baselines3.common.utils import set_random_seed
 
     args = _enjoy_parser().parse_args(list(sys.argv[2:] if argv is None else argv))
-    for flag, value in (("--episodes", args.episodes), ("-n", args.n_timesteps), ("--n-envs", args.n_envs)):
+    for flag, value in (("--episodes", args.episodes), ("-n", args.n_timesteps)):
         if value is not None and value < 1:
             raise CLIError(f"{flag} must be >= 1, got {value}")
-    algorithm = algorithm_class(args.algo)
-    import_gym_packages(args.gym_packages)
-    check_env_id(args.env)
-    cli_env_kwargs = _literal_items(args.env_kwargs, "--env-kwargs")
-    env_name = EnvironmentName(args.env)
-    checkpoint = None if args.load_checkpoint is None else str(args.load_checkpoint)
-    try:
-        _, model_path, run_dir = get_model_path(
-            args.exp_id, args.folder, args.algo, env_name, args.load_best, checkpoint, args.load_last_checkpoint
-        )
-    except (AssertionError, ValueError) as exc:
-        hint = " (--exp-id 0 takes the latest run; pass --exp-id N for another)" if args.exp_id == 0 else ""
-        raise CLIError(f"{exc}{hint}") from None
-    params_dir = os.path.join(run_dir, env_name)
-    hyperparams, stats_path = get_saved_hyperparams(params_dir, norm_reward=args.norm_reward, test_mode=True)
-    env_kwargs = {**_test_env_kwargs(hyperparams, params_dir), **cli_env_kwargs}
-    info_keywords = _info_keywords(hyperparams, os.path.join(params_dir, "config.yml"))
-    log_dir = args.reward_log or os.path.join(run_dir, "tests", args.test_name or _test_name(args.env, cli_env_kwargs))
-    if args.num_threads > 0:
-        th.set_num_threads(args.num_threads)
-    set_random_seed(args.seed)
-    atari_like = ExperimentManager.is_atari(env_name.gym_id) or ExperimentManager.is_minigrid(env_name.gym_id)
-    env = create_test_env(
-        env_name.gym_id,
-        n_envs=args.n_envs,
-        stats_path=stats_path,
-        seed=args.seed,
-        log_dir=None,  # the episodes are written below, with the config's info keywords
-        should_render=args.render,
-        hyperparams=hyperparams,
-        env_kwargs=env_kwargs,
-    )
-    header = {"t_start": time.time(), "env_id": env_name.gym_id}
+    run = _find_run(args)
+    info_keywords = run.info_keywords
+    log_dir = args.reward_log or os.path.join(run.run_dir, "tests", args.test_name or _test_name(args.env, run.cli_env_kwargs))
+    env = _test_env(run, args, should_render=args.render)
+    header: dict[str, float | str] = {"t_start": time.time(), "env_id": run.gym_id}
     writers: list[Any] = []
     try:
-        model = _load_for_test(algorithm, model_path, env, hyperparams, args.device, args.seed)
+        model = _load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
         writers = [ResultsWriter(os.path.join(log_dir, str(i)), header, tuple(info_keywords)) for i in range(args.n_envs)]
         if args.verbose:
-            print(f"Loaded {model_path}")
+            print(f"Loaded {run.model_path}")
         episodes = play_episodes(
             model,
             env,
             writers,
             n_episodes=args.episodes,
             max_steps=args.n_timesteps or (None if args.episodes else 1000),
-            deterministic=not (args.stochastic or (atari_like and not args.deterministic)),
+            deterministic=run.deterministic,
             info_keywords=info_keywords,
             render=args.render,
             progress=args.progress,
@@ -432,6 +515,76 @@ def enjoy(argv: Sequence[str] | None = None) -> str:
             print(f"Success rate: {100 * np.mean([bool(e['is_success']) for e in episodes]):.1f}%")
     print(f"Test episodes logged to {log_dir}")
     return log_dir
+
+
+# --- record-video ---------------------------------------------------------------------------------------------------
+def _record_video_parser() -> argparse.ArgumentParser:
+    parser = _run_parser(
+        f"{PROG} record-video",
+        "Record an mp4 of a trained run playing N steps (rl-zoo3's record_video: SB3's VecVideoRecorder), optionally "
+        "with a PNG strip of frames spread over it.",
+    )
+    add = parser.add_argument
+    add("-n", "--n-timesteps", type=int, default=1000, help="steps to record; the video has N + 1 frames (default 1000)")
+    add("-o", "--output-folder", metavar="DIR", help="folder of the mp4 (default: <run>/videos/)")
+    add("--frame-strip", metavar="PATH.png", help="also write a PNG of --frames frames of the video in one row")
+    add("--frames", type=int, default=6, help="frames in the strip, first and last included (default 6)")
+    add("--strip-width", type=int, default=800, metavar="PIXELS", help="the strip's largest width; frames are "
+        "downscaled to fit, never upscaled (default 800)")  # fmt: skip
+    return parser
+
+
+def record_video(argv: Sequence[str] | None = None) -> str:
+    """
+    ``python -m sb3_branching record-video --algo ALGO --env ID [-f logs] [-n STEPS] [-o DIR] [--frame-strip PNG]``:
+    load the run as ``enjoy`` does, build its test env with ``render_mode="rgb_array"`` and write
+    ``<DIR>/<name_prefix>-step-0-to-step-<STEPS>.mp4`` (:func:`sb3_branching.video.record_video`; ``DIR`` defaults
+    to ``<run>/videos/``, ``name_prefix`` is rl-zoo3's, e.g. ``final-model-bppo-sb3_branching-DoomAttack-v0``).
+    ``--frame-strip PATH`` also writes ``--frames`` of its frames, spread evenly from the first to the last, in one
+    row at most ``--strip-width`` pixels wide (:func:`sb3_branching.video.frame_strip`).
+
+    :param argv: the arguments after ``record-video`` (default: ``sys.argv[2:]``)
+    :return: the mp4's path
+    :raises CLIError: for a bad flag value, an unknown algorithm or env id, a missing run folder or model (naming
+        the path), a damaged model zip, or an env that renders no RGB frames (nothing is written then)
+    """
+    from sb3_branching.video import NoFrameError, frame_strip, save_png
+    from sb3_branching.video import record_video as record
+
+    args = _record_video_parser().parse_args(list(sys.argv[2:] if argv is None else argv))
+    for flag, value in (("-n", args.n_timesteps), ("--frames", args.frames), ("--strip-width", args.strip_width)):
+        if value < 1:
+            raise CLIError(f"{flag} must be >= 1, got {value}")
+    if args.frame_strip is not None and not args.frame_strip.lower().endswith(".png"):
+        raise CLIError(f"--frame-strip {args.frame_strip}: expected a file name ending in .png")
+    run = _find_run(args)
+    video_folder = args.output_folder or os.path.join(run.run_dir, "videos")
+    env = _test_env(run, args, render_mode="rgb_array")
+    try:
+        model = _load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
+    except BaseException:
+        env.close()
+        raise
+    if args.verbose:
+        print(f"Loaded {run.model_path}")
+    try:
+        recording = record(
+            model,
+            env,
+            video_folder,
+            args.n_timesteps,
+            name_prefix=run.name_prefix,
+            deterministic=run.deterministic,
+            strip_frames=args.frames if args.frame_strip else 0,
+        )
+    except NoFrameError as exc:
+        raise CLIError(f"--env {args.env}: {exc}") from None
+    print(f"Video of {recording.n_frames} frames written to {recording.video_path}")
+    if args.frame_strip:
+        strip = frame_strip(recording.strip, max_width=args.strip_width)
+        save_png(args.frame_strip, strip)
+        print(f"Frame strip ({len(recording.strip)} frames, {strip.shape[1]}x{strip.shape[0]}) written to {args.frame_strip}")
+    return recording.video_path
 
 
 # --- report ---------------------------------------------------------------------------------------------------------
@@ -489,12 +642,12 @@ def report(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 # --- entry point ----------------------------------------------------------------------------------------------------
-COMMANDS = {"train": train, "enjoy": enjoy, "report": report}
+COMMANDS = {"train": train, "enjoy": enjoy, "report": report, "record-video": record_video}
 
 
 def main(argv: Sequence[str] | None = None) -> Any:
     """
-    ``python -m sb3_branching {train,enjoy,report} ...``.
+    ``python -m sb3_branching {train,enjoy,report,record-video} ...``.
 
     :param argv: the arguments (default: ``sys.argv[1:]``)
     :return: what the command returns
@@ -502,10 +655,11 @@ def main(argv: Sequence[str] | None = None) -> Any:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(
-            f"usage: {PROG} {{train,enjoy,report}} ...\n\n"
-            "  train   rl-zoo3 train (bppo, bdq, ppo, ...; hyperparams/<algo>.yml), plus --variant NAME, --demos DIR\n"
+            f"usage: {PROG} {{train,enjoy,report,record-video}} ...\n\n"
+            "  train   rl-zoo3 train (bppo, bdq, ppo, ...; sb3_branching/hyperparams/<algo>.yml), plus --variant, --demos\n"
             "  enjoy   play a trained run's test episodes (--episodes N); logs them to <run>/tests/<name>/\n"
-            "  report  tables and plots from run folders: report logs/ --out report/\n\n"
+            "  report  tables and plots from run folders: report logs/ --out report/\n"
+            "  record-video  an mp4 of a trained run (-n STEPS), and a PNG frame strip with --frame-strip PATH\n\n"
             f"{PROG} COMMAND --help shows a command's flags."
         )
         if not argv:

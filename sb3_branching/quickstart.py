@@ -13,6 +13,7 @@ import time
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
@@ -33,24 +34,29 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id of a hybrid-action env")
     parser.add_argument("--timesteps", type=int, default=30_000, help="env steps to train")
     parser.add_argument("--out", default="logs/", help="output folder (Monitor csv, model zip)")
+    parser.add_argument("--n-envs", type=int, default=8, help="envs stepped together (batched inference)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--eval-episodes", type=int, default=5)
     args = parser.parse_args(argv)
     if args.timesteps <= 0:
         parser.error(f"--timesteps must be positive, got {args.timesteps}")
+    if args.n_envs <= 0:
+        parser.error(f"--n-envs must be positive, got {args.n_envs}")
     th.set_num_threads(args.threads)
     run_dir = os.path.join(args.out, "bppo", args.env.split("/")[-1] + f"_{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    env = make_env(args.env, os.path.join(run_dir, "monitor.csv"))
-    # thesis values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, T=8 segments; fewer epochs to fit a CPU
+    # the batched fast path: n_envs envs stepped together, one policy forward pass for all of them
+    env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, monitor_dir=run_dir, wrapper_class=HybridActionWrapper)
+    # thesis values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, T=8 segments; 1024 steps per update (as the thesis'
+    # single env), bigger minibatches and fewer epochs to fit a 2-core CPU
     model = BPPO(
         "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy",
         env,
         branch_loss="mean",
         segment_length=8,
-        n_steps=1024,
-        batch_size=64,
+        n_steps=max(1, 1024 // args.n_envs),
+        batch_size=128,
         n_epochs=4,
         learning_rate=2.5e-4,
         gamma=0.99,

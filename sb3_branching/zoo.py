@@ -1,8 +1,8 @@
 """
 The rl-zoo3 side of ``python -m sb3_branching train``/``enjoy``: this package's algorithms in ``rl_zoo3.ALGOS`` (with
-Optuna samplers), this project's hyperparameter files (``hyperparams/<algo>.yml``, rl-zoo3 format, keyed by env id,
-``"<env id>:<variant>"`` for variants), and the checks that turn a bad entry or flag into a one-line
-:class:`CLIError` before rl-zoo3 creates a run folder.
+Optuna samplers), this package's hyperparameter files (``sb3_branching/hyperparams/<algo>.yml``, package data,
+rl-zoo3 format, keyed by env id, ``"<env id>:<variant>"`` for variants), and the checks that turn a bad entry or
+flag into a one-line :class:`CLIError` before rl-zoo3 creates a run folder.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from sb3_branching.common.save_util import AtomicSaveMixin
 
 __all__ = [
     "CLI_KEYS",
+    "HYPERPARAMS_DIR",
     "RAY_ENTRY_KEY",
     "ZOO_KEYS",
     "AtomicSaveA2C",
@@ -181,20 +182,22 @@ def algorithm_class(algo: str) -> type[BaseAlgorithm]:
 
 
 # --- hyperparameter files -------------------------------------------------------------------------------------------
+#: the folder of the packaged hyperparameter files (``bppo.yml``, ``bdq.yml``, ``ppo.yml``, ``a2c.yml``)
+HYPERPARAMS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "hyperparams")
+
+
 def default_hyperparams_file(algo: str) -> str | None:
     """
-    This project's ``hyperparams/<algo>.yml``: looked up in ``./hyperparams/`` first, then next to the package
-    (the repository root of an editable install).
+    The hyperparameter file ``train`` uses when no ``-conf`` is given: ``<algo>.yml`` of the package's own
+    :data:`HYPERPARAMS_DIR` (``sb3_branching/hyperparams/``, package data, so an installed wheel has it). The
+    current directory is not searched: a ``./hyperparams/`` folder never shadows the packaged file; pass
+    ``-conf FILE`` to train with another file.
 
     :param algo: algorithm name
-    :return: the path, or ``None`` (the zoo's own file is used then)
+    :return: the path, or ``None`` when the package has no file for ``algo`` (the zoo's own file is used then)
     """
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    for folder in (os.path.join(os.getcwd(), "hyperparams"), os.path.join(here, "hyperparams")):
-        path = os.path.join(folder, f"{algo}.yml")
-        if os.path.isfile(path):
-            return path
-    return None
+    path = os.path.join(HYPERPARAMS_DIR, f"{algo}.yml")
+    return path if os.path.isfile(path) else None
 
 
 def demo_callback_kwargs(entry: dict[str, Any]) -> list[dict[str, Any]]:
@@ -399,7 +402,7 @@ def check_hyperparams(algorithm: type, entry: dict[str, Any], source: str, param
 
     :param algorithm: the algorithm class (``rl_zoo3.ALGOS[algo]``)
     :param entry: the entry of the hyperparameter file (``{}`` when the file is not YAML)
-    :param source: where the entry comes from, for the messages (e.g. ``"hyperparams/bppo.yml entry 'ENV'"``)
+    :param source: where the entry comes from, for the messages (e.g. ``".../hyperparams/bppo.yml entry 'ENV'"``)
     :param params: the ``-params`` overrides: key -> the ``KEY:VALUE`` item as typed (named in their messages)
     :raises CLIError: naming the key and the valid keys
     """

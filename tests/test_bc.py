@@ -155,6 +155,88 @@ def test_pretrain_pixels_and_checks(tmp_path):
         model.pretrain(bad, gradient_steps=1)
 
 
+# --- reproducibility from the model's seed, and VecNormalize ------------------------------------------------------------
+def _bc_then_learn(seed: int, demos: Demonstrations) -> BPPO:
+    """A seeded BPPO: 50 pretraining steps, then a short learn() with interleaved phases (no BC seed given)."""
+    model = BPPO("MlpPolicy", make_toy(seed=0), n_steps=16, batch_size=16, n_epochs=1, seed=seed)
+    model.set_logger(memory_logger()[0])
+    model.pretrain(demos, gradient_steps=50, batch_size=8)
+    callback = InterleavedBC(demos, every_episodes=1, gradient_steps=5, batch_size=8)
+    model.learn(48, callback=callback)
+    assert callback.phases == 2
+    return model
+
+
+def _same_parameters(a, b) -> bool:
+    return all(th.equal(x, y) for x, y in zip(a.policy.state_dict().values(), b.policy.state_dict().values()))
+
+
+def test_bc_is_reproducible_from_the_model_seed():
+    demos = toy_demos(4)
+    first, second = _bc_then_learn(0, demos), _bc_then_learn(0, demos)
+    assert _same_parameters(first, second)
+    assert not _same_parameters(first, _bc_then_learn(1, demos))
+
+
+def test_bc_rng_derives_independent_streams_from_the_model_seed():
+    from types import SimpleNamespace
+
+    from sb3_branching.bppo.bc import bc_rng
+
+    def draws(seed, model_seed, stream, num_timesteps=0):
+        return bc_rng(seed, SimpleNamespace(seed=model_seed, num_timesteps=num_timesteps), stream).integers(1 << 30, size=4)
+
+    np.testing.assert_array_equal(draws(None, 3, "pretrain"), draws(None, 3, "pretrain"))
+    assert not np.array_equal(draws(None, 3, "pretrain"), draws(None, 4, "pretrain"))
+    assert not np.array_equal(draws(None, 3, "pretrain"), draws(None, 3, "interleaved"))
+    assert not np.array_equal(draws(None, 3, "interleaved"), draws(None, 3, "interleaved", num_timesteps=1024))
+    np.testing.assert_array_equal(draws(7, 3, "pretrain"), np.random.default_rng(7).integers(1 << 30, size=4))
+    assert not np.array_equal(draws(None, None, "pretrain"), draws(None, None, "pretrain"))  # no seed: unseeded
+    with pytest.raises(ValueError, match="stream must be one of"):
+        draws(None, 3, "finetune")
+
+
+def _far_normalizer():
+    """A VecNormalize over the vector toy whose observation statistics are far from the identity."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([lambda: make_toy(seed=0)]), norm_obs=True, norm_reward=False, clip_obs=50.0)
+    venv.obs_rms.mean = np.linspace(3.0, -4.0, 5)
+    venv.obs_rms.var = np.linspace(4.0, 25.0, 5)
+    return venv
+
+
+def test_bc_sees_observations_normalised_like_rl():
+    demos = toy_demos(4)
+    venv = _far_normalizer()
+    normalised = venv.normalize_obs(demos.observations)
+    assert np.abs(normalised - demos.observations).max() > 1.0
+    by_hand = Demonstrations(normalised, demos.actions, demos.rewards, venv.normalize_obs(demos.next_observations),
+                             demos.dones)  # fmt: skip
+    # pretrain: a model on the VecNormalize env cloning raw demonstrations == a model on the raw env cloning them
+    # normalised by hand (same seed: same initial weights and BC batches)
+    with_normalize = BPPO("MlpPolicy", venv, seed=0)
+    with_normalize.set_logger(memory_logger()[0])
+    with_normalize.pretrain(demos, gradient_steps=20, batch_size=8)
+    reference = BPPO("MlpPolicy", make_toy(seed=0), seed=0)
+    reference.set_logger(memory_logger()[0])
+    reference.pretrain(by_hand, gradient_steps=20, batch_size=8)
+    assert _same_parameters(with_normalize, reference)
+    raw = BPPO("MlpPolicy", make_toy(seed=0), seed=0)
+    raw.set_logger(memory_logger()[0])
+    raw.pretrain(demos, gradient_steps=20, batch_size=8)
+    assert not _same_parameters(with_normalize, raw)  # the bug: BC on raw observations
+    # InterleavedBC: its phases normalise with the model's VecNormalize too
+    phases = []
+    for model, data in ((with_normalize, demos), (reference, by_hand)):
+        callback = InterleavedBC(data, every_episodes=1, gradient_steps=10, batch_size=8, seed=5)
+        callback.init_callback(model)
+        assert (callback.trainer.vec_normalize is not None) == (model is with_normalize)
+        phases.append(callback.run_phase()["loss"])
+    assert phases[0] == pytest.approx(phases[1], rel=1e-6)
+    assert _same_parameters(with_normalize, reference)
+
+
 # --- InterleavedBC ------------------------------------------------------------------------------------------------------
 class Spy(InterleavedBC):
     """Records when phases run (timesteps, and whether a rollout is being collected)."""

@@ -19,8 +19,7 @@ import sb3_branching  # noqa: F401
 from sb3_branching import cli, zoo
 from sb3_branching.callbacks import LearnFromDemonstrations
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-HYPERPARAMS = {algo: os.path.join(ROOT, "hyperparams", f"{algo}.yml") for algo in ("bppo", "ppo", "bdq", "a2c")}
+HYPERPARAMS = {algo: os.path.join(zoo.HYPERPARAMS_DIR, f"{algo}.yml") for algo in ("bppo", "ppo", "bdq", "a2c")}
 REGISTERED = cli.register_algorithms()
 TOY = "sb3_branching/HybridTarget-v0"
 DOOM = "sb3_branching/DoomNavigateDense-v0"
@@ -196,7 +195,7 @@ def test_enjoy_episodes_of_a_frame_stacking_bdq(tmp_path, monkeypatch) -> None:
 
 
 def test_rl_zoo3_train_with_branching_policy(tmp_path, monkeypatch) -> None:
-    """Plain rl-zoo3: ``python -m rl_zoo3.train --algo ppo --gym-packages sb3_branching -conf hyperparams/ppo.yml``."""
+    """Plain rl-zoo3: ``python -m rl_zoo3.train --algo ppo --gym-packages sb3_branching -conf .../hyperparams/ppo.yml``."""
     import sys
 
     import rl_zoo3.train

@@ -18,10 +18,9 @@ import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import cli
 from sb3_branching.common.ray_vec_env import RayVecEnv
 from sb3_branching.common.vec_env import SubprocVecEnv
-from sb3_branching.zoo import RAY_ENTRY_KEY
+from sb3_branching.zoo import HYPERPARAMS_DIR, RAY_ENTRY_KEY
 from sb3_branching.zoo_vec_env import VecEnvChoice, add_vec_env_flags, drop_option, vec_env_choice, zoo_vec_env
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOY = "sb3_branching/HybridTarget-v0"
 TRAIN = ["train", "--algo", "ppo", "--env", TOY, "-n", "64", "--eval-freq", "-1", "-f", "logs", "--verbose", "0"]
 
@@ -64,7 +63,7 @@ def test_bad_vec_env_flags_are_one_line_errors(args, message, tmp_path, monkeypa
 
 
 def _conf(tmp_path, ray_kwargs) -> str:
-    with open(os.path.join(ROOT, "hyperparams", "ppo.yml")) as fh:
+    with open(os.path.join(HYPERPARAMS_DIR, "ppo.yml")) as fh:
         entry = yaml.safe_load(fh)[TOY]
     entry[RAY_ENTRY_KEY] = ray_kwargs
     path = tmp_path / "conf.yml"
@@ -148,7 +147,7 @@ def test_project_entries_with_ray_kwargs_are_valid():
     """The hyperparameter files' ray_vec_env_kwargs (MineRL resource hints) pass the same check as the flags."""
     found = 0
     for algo in ("bppo", "bdq", "ppo", "a2c"):
-        with open(os.path.join(ROOT, "hyperparams", f"{algo}.yml")) as fh:
+        with open(os.path.join(HYPERPARAMS_DIR, f"{algo}.yml")) as fh:
             for key, entry in yaml.safe_load(fh).items():
                 if RAY_ENTRY_KEY in entry:
                     choice = vec_env_choice(_flags("--vec-env", "ray"), dict(entry), f"{algo}.yml {key}")

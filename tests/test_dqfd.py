@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 from toy_helpers import make_toy, random_return
@@ -112,6 +113,77 @@ def test_pretrain_imitates_the_expert_then_learn_samples_mixed_batches(tmp_path)
     assert "train/demo_fraction" in (tmp_path / "progress.csv").read_text()
     batch = model.replay_buffer.sample(256)
     assert 0 < batch.is_demo.mean().item() < 1
+
+
+class GreedyAgreement(BaseCallback):
+    """Counts the env steps whose action equals the model's greedy action on the observation it was taken on."""
+
+    def __init__(self):
+        super().__init__()
+        self.equal = 0
+        self.steps = 0
+
+    def _on_step(self) -> bool:
+        # called after env.step and before the transition is stored: model._last_obs is the observation acted on
+        greedy, _ = self.model.predict(self.model._last_obs, deterministic=True)
+        self.equal += int(np.all(self.locals["actions"] == greedy))
+        self.steps += 1
+        return True
+
+
+def _pretrained_agreement(pretrain_steps: int, learning_starts: int = 1000, n_steps: int = 300):
+    """BDQ (epsilon 0.01 throughout, DQfD's) pretrained for ``pretrain_steps``, then ``learn(n_steps)``."""
+    model = BDQ("MlpPolicy", toy_env(), demonstrations=expert_demos(toy_env(seed=1), n_episodes=10),
+                learning_starts=learning_starts, exploration_initial_eps=0.01, exploration_final_eps=0.01,
+                learning_rate=1e-3, seed=0)  # fmt: skip
+    if pretrain_steps:
+        model.pretrain(gradient_steps=pretrain_steps, log_interval=10_000)
+    counter = GreedyAgreement()
+    model.learn(n_steps, callback=counter)
+    assert counter.steps == n_steps
+    return model, counter.equal / counter.steps
+
+
+def test_pretrained_model_acts_with_its_network_from_the_first_step():
+    """
+    The issue's measurement: with learning_starts=1000 SB3 samples the action space for the first 1000 steps (4% of
+    actions equal the greedy one); after DQfD's pretraining the model acts epsilon-greedily at once (~97%).
+    """
+    model, agreement = _pretrained_agreement(pretrain_steps=100)
+    assert model.learning_starts == 0
+    assert agreement > 0.9, agreement
+    assert model._n_updates > 0  # and it learns from the first steps too (DQfD's interacting phase)
+    # never pretrained: SB3's warm-up stays (uniform actions over 3 x 2 x 5 choices agree 1 time in 30)
+    plain, agreement = _pretrained_agreement(pretrain_steps=0)
+    assert plain.learning_starts == 1000
+    assert agreement < 0.2, agreement
+    assert plain._n_updates == 0
+
+
+def test_learn_from_demonstrations_pretraining_ends_the_warm_up(tmp_path):
+    """The CLI path: the callback's pretraining (inside learn) makes the same learn() act greedily at once."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_branching.callbacks import LearnFromDemonstrations
+    from sb3_branching.envs.minerl import record_demonstrations
+
+    env = DiscretizeActions(make_toy(obs_mode="dict", seed=0), bins=5)
+    env.action_space.seed(0)
+
+    class Expert:
+        def predict(self, obs, deterministic=True):
+            base = env.unwrapped
+            steer = int(np.argmin(np.abs(np.linspace(-1, 1, 5) - base._target)))
+            return np.array([base._button, int(base._target > 0), steer]), None
+
+    record_demonstrations(env, Expert(), 10, tmp_path, "HybridTargetPixels-v0", seed=0)
+    model = BDQ("MultiInputPolicy", env, learning_starts=1000, exploration_initial_eps=0.01,
+                exploration_final_eps=0.01, learning_rate=1e-3, buffer_size=2000, seed=0)  # fmt: skip
+    demos = LearnFromDemonstrations(str(tmp_path), "HybridTargetPixels-v0", pretrain_steps=150, every_episodes=0, verbose=0)
+    counter = GreedyAgreement()
+    model.learn(200, callback=CallbackList([demos, counter]))
+    assert model.pretrain_steps == 150 and model.learning_starts == 0
+    assert counter.equal / counter.steps > 0.9, counter.equal / counter.steps
 
 
 def test_save_load_keeps_demonstrations_out_of_the_zip(tmp_path):

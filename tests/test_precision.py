@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -222,3 +223,19 @@ def test_bf16_on_cuda():
     obs = {k: v.to("cuda") for k, v in _obs(model).items()}
     values, log_prob, entropy = model.policy.evaluate_actions(obs, th.zeros(8, 3, device="cuda"))
     assert values.dtype == log_prob.dtype == entropy.dtype == th.float32 and values.device.type == "cuda"
+
+
+def test_emulated_bf16_warns_and_native_or_fp32_does_not():
+    """On a CPU without native bfloat16 (this AVX2 EPYC: autocast ~7x slower) bf16 says so; fp32 never warns."""
+    from sb3_branching.common.precision import autocast, native_bf16
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with autocast("fp32", th.device("cpu")):
+            pass
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with autocast("bf16", th.device("cpu")):
+            assert th.get_autocast_dtype("cpu") == th.bfloat16
+    emulated = [w for w in caught if "without native bfloat16" in str(w.message)]
+    assert len(emulated) == (0 if native_bf16("cpu") else 1)

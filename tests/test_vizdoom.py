@@ -20,6 +20,7 @@ from sb3_branching.envs.action_layout import action_keys, native_action_space
 from sb3_branching.envs.vizdoom import (
     DoomAttackEnv,
     DoomAttackExpert,
+    DoomChopEnv,
     DoomNavigateEnv,
     DoomNavigateExpert,
     noop_action,
@@ -31,7 +32,7 @@ DOOM_KEYS = ("forward", "back", "left", "right", "attack", "jump", "sneak", "spr
 requires_vizdoom = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None, reason="vizdoom is not installed")
 
 NAVIGATE_IDS = ["sb3_branching/DoomNavigateDense-v0", "sb3_branching/DoomNavigate-v0"]
-ALL_IDS = [*NAVIGATE_IDS, "sb3_branching/DoomAttack-v0"]
+ALL_IDS = [*NAVIGATE_IDS, "sb3_branching/DoomAttack-v0", "sb3_branching/DoomChop-v0"]
 
 
 def _action(**values: Any) -> OrderedDict[str, Any]:
@@ -136,7 +137,7 @@ def test_spaces(env_id: str) -> None:
 
 @requires_vizdoom
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
-@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv])
+@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv, DoomChopEnv])
 def test_gymnasium_env_checker(env_cls: type) -> None:
     from gymnasium.utils.env_checker import check_env
 
@@ -148,7 +149,7 @@ def test_gymnasium_env_checker(env_cls: type) -> None:
 
 
 @requires_vizdoom
-@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv])
+@pytest.mark.parametrize("env_cls", [DoomNavigateEnv, DoomAttackEnv, DoomChopEnv])
 def test_deterministic_under_seed(env_cls: type) -> None:
     def rollout(env: gym.Env, seed: int) -> tuple[list[np.ndarray], list[float]]:
         env.action_space.seed(seed)

@@ -102,7 +102,8 @@ class BDQ(OffPolicyAtomicSaveMixin, DQfDMixin, OffPolicyAlgorithm):
     in the prioritized replay buffer, outside the agent's ring (agent data never overwrites them, and they are not
     written into the model zip: pass them again to ``BDQ.load(..., demonstrations=demos)``, or use
     ``save_replay_buffer``, which keeps them). :meth:`pretrain` trains on demonstrations only, then ``learn()`` samples
-    mixed batches. The loss (eq. 3.3.2) is, per sample and averaged over the batch with the importance weights,
+    mixed batches and acts with the pretrained network from its first step (pretraining sets ``learning_starts`` to
+    0). The loss (eq. 3.3.2) is, per sample and averaged over the batch with the importance weights,
 
         ``J = J_DQ + lambda_n J_n + lambda_margin J_E`` (plus ``l2_coef * 1/2 ||theta||^2``, ``lambda_3``)
 
@@ -135,7 +136,8 @@ class BDQ(OffPolicyAtomicSaveMixin, DQfDMixin, OffPolicyAlgorithm):
     :param env: environment (or its gymnasium id)
     :param learning_rate: learning rate (or schedule of the remaining progress)
     :param buffer_size: replay buffer size
-    :param learning_starts: steps of uniformly random actions collected before learning starts
+    :param learning_starts: steps of uniformly random actions collected before learning starts (SB3's warm-up);
+        :meth:`pretrain` sets it to 0: a pretrained model acts with its network from the first step (DQfD)
     :param batch_size: minibatch size
     :param tau: soft update coefficient of the target network (1 = hard update)
     :param gamma: discount factor

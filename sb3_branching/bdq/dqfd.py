@@ -70,6 +70,7 @@ class DQfDMixin:
     demonstrations: Demonstrations | None
     l2_coef: float | None
     pretrain_steps: int
+    learning_starts: int
     replay_buffer: ReplayBuffer | None
     action_space: spaces.Space
     policy: BranchingQPolicy
@@ -155,6 +156,12 @@ class DQfDMixin:
         loss ``J`` (1-step TD, n-step, large margin, L2), updating the demonstrations' priorities and the target
         network every ``target_update_interval`` gradient steps. ``learn()`` afterwards samples mixed batches.
 
+        Pretraining ends the warm-up: ``learning_starts`` is set to 0 (when ``gradient_steps > 0``), so that
+        ``learn()`` acts with the pretrained network (epsilon-greedy with the configured schedule) and learns from its
+        first env step, as DQfD's interacting phase does (Hester et al. 2018), instead of SB3's ``learning_starts``
+        steps of uniformly random actions, which would throw the pretraining's policy away for those steps. A model
+        that was never pretrained keeps SB3's warm-up.
+
         Logs ``pretrain/loss``, ``pretrain/td_loss``, ``pretrain/margin_loss``, ``pretrain/n_step_loss`` (when
         ``lambda_n > 0``), ``pretrain/td_error`` and ``pretrain/accuracy`` (fraction of branches whose greedy action
         is the demonstrated one) every ``log_interval`` steps (the step axis is the gradient step).
@@ -219,4 +226,16 @@ class DQfDMixin:
         finally:
             if bar is not None:
                 bar.close()
+        if gradient_steps > 0:
+            self._end_warm_up()
         return self
+
+    def _end_warm_up(self) -> None:
+        """After pretraining: no uniformly random warm-up steps in ``learn()`` (see :meth:`pretrain`)."""
+        if self.learning_starts > 0:
+            if self.verbose >= 1:
+                print(
+                    f"BDQ.pretrain: learning_starts {self.learning_starts} -> 0 (a pretrained model acts with its "
+                    "network and learns from the first env step, as DQfD)"
+                )
+            self.learning_starts = 0

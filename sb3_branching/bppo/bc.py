@@ -13,16 +13,21 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 
 from sb3_branching.common.demonstrations import Demonstrations, check_actions_fit
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import hybrid_layout
 
-__all__ = ["BC_LOSSES", "BCTrainer", "actor_parameters", "branch_bc_loss", "check_bc_actions"]
+__all__ = ["BC_LOSSES", "BCTrainer", "actor_parameters", "bc_rng", "branch_bc_loss", "check_bc_actions"]
 
 BC_LOSSES = ("thesis", "nll")
+
+#: the behaviour-cloning sampling streams a model's seed is split into (:func:`bc_rng`)
+BC_STREAMS = {"pretrain": 0, "interleaved": 1}
 
 _ENCODING_HINT = (
     "behaviour cloning needs actions in this policy's flat encoding, as load_demonstrations(..., env=env) gives for "
@@ -85,6 +90,31 @@ def check_bc_actions(demonstrations: Demonstrations, action_space: spaces.Space)
     check_actions_fit(demonstrations, action_space, low, high, len(nvec), _ENCODING_HINT)
 
 
+def bc_rng(seed: int | None, model: Any, stream: str) -> np.random.Generator:
+    """
+    The generator of behaviour cloning's mini-batch sampling: ``seed`` when given, else derived from the model's seed
+    (``model.seed``, what ``--seed`` sets through rl-zoo3), so that a seeded run reproduces its BC phases too. The
+    derived generator is a ``SeedSequence`` of ``(model.seed, stream, model.num_timesteps)``: pretraining and the
+    interleaved phases draw independent streams, and an ``InterleavedBC`` started later in training (a second
+    ``learn`` call) draws another one. A model without a seed gives an unseeded generator (SB3's convention).
+
+    :param seed: an explicit seed (``None``: derive it)
+    :param model: the SB3 model trained (any object with ``seed`` and ``num_timesteps``)
+    :param stream: ``"pretrain"`` or ``"interleaved"`` (:data:`BC_STREAMS`)
+    :return: the generator
+    :raises ValueError: for an unknown stream
+    """
+    if stream not in BC_STREAMS:
+        raise ValueError(f"stream must be one of {sorted(BC_STREAMS)}, got {stream!r}")
+    if seed is not None:
+        return np.random.default_rng(seed)
+    model_seed = getattr(model, "seed", None)
+    if model_seed is None:
+        return np.random.default_rng()
+    entropy = [int(model_seed) % 2**64, BC_STREAMS[stream], int(getattr(model, "num_timesteps", 0))]
+    return np.random.default_rng(np.random.SeedSequence(entropy))
+
+
 def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
     """
     The parameters behaviour cloning trains: everything but the critic (``value_net``, the critic's MLP layers and,
@@ -105,7 +135,10 @@ def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
 class BCTrainer:
     """
     Gradient steps of behaviour cloning on the actor of a branching policy, with its own optimizer (the policy's
-    optimizer and the critic are untouched).
+    optimizer and the critic are untouched). With ``vec_normalize`` (the model's ``VecNormalize``, which RL's
+    observations come through) the demonstrations' observations are normalised by it, with its current statistics,
+    exactly as the replay buffer normalises DQfD's demonstrations (SB3's ``BaseBuffer._normalize_obs``): BC and RL
+    see the same inputs.
 
     :param policy: the policy (``BranchingPolicy`` or one with a ``HybridDistribution``)
     :param demonstrations: the transitions to clone (actions in the policy's flat encoding: checked by
@@ -114,7 +147,10 @@ class BCTrainer:
     :param learning_rate: learning rate of the BC optimizer
     :param bc_loss: ``"thesis"`` or ``"nll"`` (see :func:`branch_bc_loss`)
     :param max_grad_norm: gradient clipping (``None``: none)
-    :param seed: seed of the mini-batch sampling
+    :param seed: seed of the mini-batch sampling, or the generator itself (:func:`bc_rng` derives one from a
+        model's seed)
+    :param vec_normalize: the ``VecNormalize`` of the env RL trains on (``model.get_vec_normalize_env()``), or
+        ``None`` (observations as stored)
     :raises ValueError: for an unknown ``bc_loss``, empty demonstrations, or actions that do not fit the policy
     """
 
@@ -126,7 +162,8 @@ class BCTrainer:
         learning_rate: float = 2.5e-4,
         bc_loss: str = "thesis",
         max_grad_norm: float | None = None,
-        seed: int | None = None,
+        seed: int | np.random.Generator | None = None,
+        vec_normalize: VecNormalize | None = None,
     ):
         if bc_loss not in BC_LOSSES:
             raise ValueError(f"bc_loss must be one of {BC_LOSSES}, got {bc_loss!r}")
@@ -138,7 +175,8 @@ class BCTrainer:
         self.batch_size = int(batch_size)
         self.bc_loss = bc_loss
         self.max_grad_norm = max_grad_norm
-        self.rng = np.random.default_rng(seed)
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.vec_normalize = vec_normalize
         self.parameters = actor_parameters(policy)
         self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **policy.optimizer_kwargs)  # type: ignore[call-arg]
 
@@ -149,10 +187,12 @@ class BCTrainer:
 
     def loss(self, batch: Demonstrations) -> tuple[th.Tensor, th.Tensor, HybridDistribution, th.Tensor]:
         """
-        :param batch: demonstration transitions
+        :param batch: demonstration transitions (observations as the env gives them: normalised here by
+            ``vec_normalize``)
         :return: the loss, the per-branch losses, the distribution and the action tensor
         """
-        obs, _ = self.policy.obs_to_tensor(batch.observations)
+        observations = BaseBuffer._normalize_obs(batch.observations, self.vec_normalize)
+        obs, _ = self.policy.obs_to_tensor(observations)
         actions = th.as_tensor(batch.actions, device=self.policy.device)
         distribution = self.policy.get_distribution(obs)
         loss, per_branch = branch_bc_loss(distribution, actions, self.bc_loss)  # type: ignore[arg-type]

@@ -223,7 +223,9 @@ class BPPO(AtomicSaveMixin, PPO):
         Behaviour-cloning pretraining of the actor on demonstrations (thesis 4.2.3, eq. 4.2.6 - 4.2.8): per branch
         the cross-entropy (discrete) or the squared error of the Gaussian mean (continuous), averaged over branches.
         Only the actor (and a shared trunk) is trained, with a separate optimizer: the value head and the policy
-        optimizer's state are untouched. The demonstrations are not kept on the model (nor saved with it).
+        optimizer's state are untouched. The demonstrations are not kept on the model (nor saved with it). When the
+        model's env is wrapped in ``VecNormalize``, the demonstrations' observations are normalised by it (with its
+        current statistics), as RL's are.
 
         Logs ``pretrain/loss``, ``pretrain/accuracy/<branch>`` and ``pretrain/mse/<branch>`` every ``log_interval``
         steps (the step axis is the gradient step).
@@ -236,13 +238,16 @@ class BPPO(AtomicSaveMixin, PPO):
         :param bc_loss: ``"thesis"`` (NLL / MSE as above) or ``"nll"`` (negative log-likelihood of every branch)
         :param log_interval: gradient steps between log dumps
         :param progress_bar: show a progress bar
-        :param seed: seed of the mini-batch sampling
+        :param seed: seed of the mini-batch sampling; ``None``: derived from the model's ``seed``
+            (:func:`~sb3_branching.bppo.bc.bc_rng`), so that a seeded model pretrains reproducibly
         :return: self
         """
-        from sb3_branching.bppo.bc import BCTrainer, average_stats, record_stats
+        from sb3_branching.bppo.bc import BCTrainer, average_stats, bc_rng, record_stats
 
         lr = float(self.lr_schedule(1.0)) if learning_rate is None else float(learning_rate)
-        trainer = BCTrainer(self.policy, demonstrations, batch_size, lr, bc_loss, self.max_grad_norm, seed)
+        rng = bc_rng(seed, self, "pretrain")
+        vec_normalize = self.get_vec_normalize_env()
+        trainer = BCTrainer(self.policy, demonstrations, batch_size, lr, bc_loss, self.max_grad_norm, rng, vec_normalize)
         if getattr(self, "_logger", None) is None:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, "BPPO_pretrain")
         bar = None

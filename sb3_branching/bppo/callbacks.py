@@ -8,7 +8,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from sb3_branching.bppo.bc import BC_LOSSES, BCTrainer, branch_names_of, record_stats
+from sb3_branching.bppo.bc import BC_LOSSES, BCTrainer, bc_rng, branch_names_of, record_stats
 from sb3_branching.common.demonstrations import Demonstrations
 
 __all__ = ["InterleavedBC"]
@@ -25,7 +25,8 @@ class InterleavedBC(BaseCallback):
     Works with :class:`~sb3_branching.BPPO` and with stock ``PPO`` / ``A2C`` with
     :class:`~sb3_branching.BranchingPolicy`. The BC optimizer is separate from the policy's (the critic and the
     policy optimizer's state are untouched) and is kept across phases. The demonstrations live in the callback,
-    never on the model, so ``model.save`` does not write them.
+    never on the model, so ``model.save`` does not write them. With a ``VecNormalize`` env, each phase normalises the
+    demonstrations' observations with its statistics of that moment, as RL's are.
 
     Logs ``bc/loss`` (mean over the last phase), ``bc/phases``, ``bc/accuracy/<branch>`` and ``bc/mse/<branch>``.
 
@@ -35,7 +36,8 @@ class InterleavedBC(BaseCallback):
     :param batch_size: BC mini-batch size (thesis: 32)
     :param learning_rate: BC learning rate; ``None``: the model's current learning rate at each phase
     :param bc_loss: ``"thesis"`` or ``"nll"``
-    :param seed: seed of the mini-batch sampling
+    :param seed: seed of the mini-batch sampling; ``None``: derived from the model's ``seed``
+        (:func:`~sb3_branching.bppo.bc.bc_rng`), so that a seeded run reproduces its BC phases
     :param verbose: verbosity
     """
 
@@ -77,7 +79,11 @@ class InterleavedBC(BaseCallback):
                 f"InterleavedBC trains an actor-critic policy (BPPO, or PPO/A2C with BranchingPolicy), not a "
                 f"{type(policy).__name__} of {type(self.model).__name__}"
             )
-        self.trainer = BCTrainer(policy, self.demonstrations, self.batch_size, lr, self.bc_loss, max_grad_norm, self.seed)
+        rng = bc_rng(self.seed, self.model, "interleaved")
+        vec_normalize = self.model.get_vec_normalize_env()
+        self.trainer = BCTrainer(
+            policy, self.demonstrations, self.batch_size, lr, self.bc_loss, max_grad_norm, rng, vec_normalize
+        )
         self._branch_names = branch_names_of(self.model, self.trainer.demonstrations.action_dim)
 
     def _current_lr(self) -> float:
@@ -100,6 +106,7 @@ class InterleavedBC(BaseCallback):
         """Run one BC phase now (``gradient_steps`` updates) and log it; returns the averaged statistics."""
         assert self.trainer is not None, "the callback has not been initialised by learn()"
         self.trainer.set_learning_rate(self._current_lr())
+        self.trainer.vec_normalize = self.model.get_vec_normalize_env()  # the env's, should set_env have changed it
         self.last_stats = self.trainer.train(self.gradient_steps)
         self.episodes_since_phase = 0
         self.phases += 1

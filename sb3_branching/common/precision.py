@@ -13,11 +13,13 @@ advantages, value and TD targets.
 from __future__ import annotations
 
 import contextlib
+import functools
+import warnings
 from typing import ContextManager
 
 import torch as th
 
-__all__ = ["PRECISIONS", "autocast", "check_precision"]
+__all__ = ["PRECISIONS", "autocast", "check_precision", "native_bf16"]
 
 #: the values ``precision`` accepts
 PRECISIONS = ("fp32", "bf16")
@@ -35,6 +37,26 @@ def check_precision(precision: str, owner: str) -> str:
     return precision
 
 
+@functools.cache
+def native_bf16(device_type: str) -> bool:
+    """
+    Whether ``device_type`` computes bfloat16 matrix products natively: CUDA devices that support bfloat16, CPUs
+    with AVX512-BF16 or AMX (oneDNN's check). Elsewhere autocast to bfloat16 is emulated: correct, but slower than
+    float32 (about 7x slower for the thesis network on an AVX2-only AMD EPYC).
+
+    :param device_type: ``"cpu"`` or ``"cuda"``
+    :return: ``True`` when bfloat16 is native
+    """
+    if device_type == "cuda":
+        return bool(th.cuda.is_available() and th.cuda.is_bf16_supported())
+    if device_type == "cpu":
+        try:
+            return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            return False
+    return False
+
+
 def autocast(precision: str, device: th.device) -> ContextManager[object]:
     """
     The context the networks' forward passes run in: ``torch.autocast`` to bfloat16 on ``device``'s type for
@@ -45,5 +67,12 @@ def autocast(precision: str, device: th.device) -> ContextManager[object]:
     :return: a context manager
     """
     if precision == "bf16":
-        return th.autocast(device_type=th.device(device).type, dtype=th.bfloat16)
+        device_type = th.device(device).type
+        if not native_bf16(device_type):
+            warnings.warn(
+                f"precision='bf16' on a {device_type} without native bfloat16 (AVX512-BF16 / AMX on CPUs): autocast is "
+                "emulated there and slower than precision='fp32'",
+                stacklevel=2,
+            )
+        return th.autocast(device_type=device_type, dtype=th.bfloat16)
     return contextlib.nullcontext()

@@ -13,11 +13,20 @@ from gymnasium.envs.registration import register, registry
 
 from sb3_branching.envs.minerl import MINERL_ENV_IDS, MineRLAdapter, ReduceActionDims, make_minerl
 from sb3_branching.envs.toy import HybridTargetEnv
-from sb3_branching.envs.vizdoom import DoomAttackEnv, DoomAttackExpert, DoomNavigateEnv, DoomNavigateExpert
+from sb3_branching.envs.vizdoom import (
+    DoomAttackEnv,
+    DoomAttackExpert,
+    DoomChopEnv,
+    DoomChopExpert,
+    DoomNavigateEnv,
+    DoomNavigateExpert,
+)
 
 __all__ = [
     "DoomAttackEnv",
     "DoomAttackExpert",
+    "DoomChopEnv",
+    "DoomChopExpert",
     "DoomNavigateEnv",
     "DoomNavigateExpert",
     "HybridTargetEnv",
@@ -37,5 +46,6 @@ _register("sb3_branching/HybridTargetPixels-v0", "sb3_branching.envs.toy:HybridT
 _register("sb3_branching/DoomNavigateDense-v0", "sb3_branching.envs.vizdoom:DoomNavigateEnv", kwargs={"dense": True})
 _register("sb3_branching/DoomNavigate-v0", "sb3_branching.envs.vizdoom:DoomNavigateEnv", kwargs={"dense": False})
 _register("sb3_branching/DoomAttack-v0", "sb3_branching.envs.vizdoom:DoomAttackEnv")
+_register("sb3_branching/DoomChop-v0", "sb3_branching.envs.vizdoom:DoomChopEnv")
 for _minerl_id in MINERL_ENV_IDS:
     _register(f"sb3_branching/{_minerl_id}", "sb3_branching.envs.minerl:make_minerl", kwargs={"env_id": _minerl_id})

@@ -1,7 +1,8 @@
 """
 Scripted experts for the ViZDoom tasks (for demonstrations): :class:`DoomNavigateExpert` follows the map's
 :class:`~sb3_branching.envs.vizdoom.grid.NavigationGrid` to the goal, :class:`DoomAttackExpert` aims and fires
-at the monsters. ``expert(env)`` returns a native Dict action for the env's current state.
+at the monsters, :class:`DoomChopExpert` walks to the tree and hits it until the logs are felled. ``expert(env)``
+returns a native Dict action for the env's current state.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ import numpy as np
 from sb3_branching.envs.action_layout import BUTTON_KEYS
 from sb3_branching.envs.vizdoom.engine import DoomHybridEnv, noop_action
 from sb3_branching.envs.vizdoom.grid import wrap_degrees
-from sb3_branching.envs.vizdoom.tasks import DoomAttackEnv, DoomNavigateEnv
+from sb3_branching.envs.vizdoom.tasks import DoomAttackEnv, DoomChopEnv, DoomNavigateEnv
 
-__all__ = ["DoomAttackExpert", "DoomNavigateExpert"]
+__all__ = ["DoomAttackExpert", "DoomChopExpert", "DoomNavigateExpert"]
 
 
 class _ScriptedExpert:
@@ -263,4 +264,68 @@ class DoomAttackExpert(_ScriptedExpert):
         action["direction"] = np.array([turn], np.float32)
         ready = env.variable("ATTACK_READY") > 0 and env.variable("AMMO2") > 0
         action["attack"] = int(ready and abs(error - turn) < self.aim_tolerance * half_width)
+        return action
+
+
+class DoomChopExpert(DoomNavigateExpert):
+    """
+    Scripted expert for :class:`DoomChopEnv`: navigates to the tree as :class:`DoomNavigateExpert` does; once the
+    tree is in sight within ``approach_distance``, it walks (no running) until it would come to rest about
+    ``stand_distance`` from it, braking with ``back`` against Doom's momentum and stepping back when closer than
+    ``min_distance`` (walking into the tree would pick it up and end the episode), turns and looks at the tree's
+    centre, and holds ``attack`` while its aim after this step's turn is well inside the tree's width and the tree is
+    within reach, i.e. on the steps that hit.
+
+    ``expert(env)`` returns a native Dict action for the env's current state (``env`` may be wrapped).
+
+    :param noise: probability of replacing an action by a random one (for more varied demonstrations; a random
+        action breaks the run of hits, so the log takes longer)
+    :param seed: seed of the noise and unsticking random generator
+    """
+
+    #: the approach starts this far from the tree (in sight), and aims to stop this far from it (map units)
+    approach_distance = 320.0
+    stand_distance = 80.0
+    min_distance = 56.0
+    #: Doom's friction keeps a walking player sliding for about this many times its last step's displacement
+    slide_factor = 2.5
+    #: fraction of the tree's angular half-width the aim must be within to press attack
+    aim_tolerance = 0.5
+
+    def __init__(self, noise: float = 0.0, seed: int | None = None):
+        super().__init__(sprint=True, noise=noise, seed=seed)
+        self._last_position: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the episode (called automatically when the env starts a new episode)."""
+        super().reset()
+        self._last_position = None
+
+    def _check(self, base: gym.Env) -> None:
+        if not isinstance(base, DoomChopEnv) or base.navigation is None or base.goal_position is None:
+            raise TypeError(f"DoomChopExpert needs a reset DoomChopEnv (possibly wrapped), got {type(base).__name__}")
+
+    def _plan(self, env: DoomChopEnv) -> OrderedDict[str, Any]:  # type: ignore[override]
+        assert env.goal_position is not None
+        pos = env.player_position[:2]
+        moved = np.zeros(2) if self._last_position is None else pos - self._last_position
+        self._last_position = pos.copy()
+        distance, yaw, pitch = env.aim()
+        if distance > self.approach_distance or not env.in_sight():
+            return super()._plan(env)
+        self._history = []  # the navigation's stuck detection starts again when it takes over
+        toward = (env.goal_position[:2] - pos) / max(distance, 1.0)
+        rest = distance - self.slide_factor * float(moved @ toward)  # where the slide would stop
+        action = noop_action()
+        turn = float(np.clip(yaw, -env.turn_limit, env.turn_limit))
+        look = float(np.clip(pitch, -env.look_limit, env.look_limit))
+        action["direction"] = np.array([turn], np.float32)
+        action["sightline"] = np.array([look], np.float32)
+        if distance < self.min_distance or rest < self.min_distance:
+            action["back"] = 1
+        elif rest > self.stand_distance and abs(yaw) < 30.0:
+            action["forward"] = 1
+        half_width = math.degrees(math.atan2(env.tree_radius, max(distance, 1.0)))
+        aimed = abs(yaw - turn) < self.aim_tolerance * half_width and abs(pitch - look) < 0.5 * env.pitch_tolerance
+        action["attack"] = int(aimed and distance < env.reach - 16.0)
         return action

@@ -6,6 +6,8 @@ any machine, ``pip install vizdoom`` or the ``.[vizdoom]`` extra):
   MineRL Navigate analog on vizdoom's ``my_way_home.wad`` maze.
 * :class:`DoomAttackEnv` (``sb3_branching/DoomAttack-v0``): the Treechop analog (reward for attacking) on
   ``defend_the_center.wad``.
+* :class:`DoomChopEnv` (``sb3_branching/DoomChop-v0``): the sparse Treechop analog: reach the "tree" in the
+  ``my_way_home.wad`` maze and keep hitting it for several consecutive steps before a log (+1) arrives.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from gymnasium import spaces
 from sb3_branching.envs.vizdoom.engine import DoomHybridEnv
 from sb3_branching.envs.vizdoom.grid import NavigationGrid, wrap_degrees
 
-__all__ = ["DoomAttackEnv", "DoomNavigateEnv"]
+__all__ = ["DoomAttackEnv", "DoomChopEnv", "DoomNavigateEnv"]
 
 
 class DoomNavigateEnv(DoomHybridEnv):
@@ -204,3 +206,129 @@ class DoomAttackEnv(DoomHybridEnv):
             reward -= self.death_penalty
         truncated = timeout and not finished
         return {"pov": self._pov()}, float(reward), finished, truncated, {"kills": int(kills)}
+
+
+class DoomChopEnv(DoomNavigateEnv):
+    """
+    MineRL Treechop with its sparse reward, on the ViZDoom maze of :class:`DoomNavigateEnv`: a log (+1) only comes
+    after reaching the "tree" and hitting it for ``chop_steps`` consecutive steps, so random play gets (almost)
+    nothing, as on Treechop (thesis 4.4.2), while :class:`DoomAttackEnv` rewards random shots. The tree is the goal
+    object of ``my_way_home.wad`` (the green armor in a dead-end room); the player spawns at a random place and
+    heading in the maze.
+
+    **Chopping.** A step *hits* the tree when ``attack`` is pressed and, after the step, the tree is within ``reach``
+    map units (default 128: MineRL's reach of about 4 blocks at the 32 map units per block of the navigation reward),
+    in line of sight, under the crosshair (the yaw error to its centre within its angular half-width,
+    ``atan(tree_radius / distance)``) and in view vertically (the pitch error within ``pitch_tolerance`` degrees).
+    ``chop_steps`` consecutive hits fell a log: reward ``+1``; any step that is not a hit starts the count again (as
+    Minecraft restarts breaking a block when the player stops hitting or looks away). The episode terminates with
+    ``info["is_success"]`` after ``logs`` logs. Walking into the tree picks the armor up, and ``my_way_home.wad``
+    ends the episode: terminated, no reward, not a success (stand back to chop). Episodes are truncated after
+    ``episode_timeout`` tics.
+
+    **Observation**: ``Dict({"pov": Box(0, 255, (image_size, image_size, 3), uint8)})``, pixels only, as Treechop's
+    (no compass). ``info``: ``is_success``, ``logs`` (felled this episode), ``chop_progress`` (consecutive hits).
+    :meth:`aim`, :meth:`in_sight` and :meth:`hits` give the geometry to scripted experts
+    (:class:`~sb3_branching.envs.vizdoom.experts.DoomChopExpert`), as :attr:`goal_position` (the tree) and
+    :attr:`navigation` do.
+
+    :param logs: logs to fell for success (the episode's largest return)
+    :param chop_steps: consecutive hits per log
+    :param reach: largest distance (map units) from which the tree can be hit
+    :param tree_radius: the tree's radius (map units) for its angular width (the armor's: 20)
+    :param pitch_tolerance: largest pitch error (degrees) to the tree's centre of a hit
+    :param kwargs: passed to :class:`DoomNavigateEnv` (``goal_object``, ``wad``, ``episode_timeout``, ...; its
+        reward arguments do not apply)
+    """
+
+    #: Doom's player view height above the floor, and the height of the tree's centre above its base (map units)
+    eye_height = 41.0
+    tree_center_height = 8.0
+    #: walls a line of sight must keep away from (map units): more than the navigation grid's cell diagonal, so that
+    #: no wall line between the player and the tree goes unnoticed
+    sight_wall_distance = 8.0
+
+    def __init__(
+        self,
+        logs: int = 3,
+        chop_steps: int = 8,
+        reach: float = 128.0,
+        tree_radius: float = 20.0,
+        pitch_tolerance: float = 30.0,
+        **kwargs: Any,
+    ):
+        for name in ("dense", "goal_reward", "distance_scale", "distance"):
+            if name in kwargs:
+                raise TypeError(f"DoomChopEnv has no {name!r}: its reward is the logs felled (see the docstring)")
+        if int(logs) < 1 or int(chop_steps) < 1:
+            raise ValueError(f"logs and chop_steps must be >= 1, got {logs} and {chop_steps}")
+        if not (reach > 0 and tree_radius > 0 and 0 < pitch_tolerance <= 90):
+            raise ValueError(
+                f"reach and tree_radius must be > 0 and pitch_tolerance in (0, 90], got {reach}, {tree_radius}, "
+                f"{pitch_tolerance}"
+            )
+        super().__init__(dense=False, goal_reward=0.0, **kwargs)
+        self.logs = int(logs)
+        self.chop_steps = int(chop_steps)
+        self.reach = float(reach)
+        self.tree_radius = float(tree_radius)
+        self.pitch_tolerance = float(pitch_tolerance)
+        self.observation_space = spaces.Dict({"pov": self.pov_space})
+        self._felled = 0
+        self._progress = 0
+
+    def aim(self) -> tuple[float, float, float]:
+        """
+        Where the tree is from the player's view, after the last step.
+
+        :return: ``(distance, yaw_error, pitch_error)``: the straight distance in map units, and the degrees to turn
+            right (``direction``) and to look down (``sightline``) to face the tree's centre
+        """
+        assert self.goal_position is not None
+        dx, dy = self.goal_position[:2] - self.player_position[:2]
+        distance = float(math.hypot(dx, dy))
+        drop = self.player_position[2] + self.eye_height - (self.goal_position[2] + self.tree_center_height)
+        pitch = math.degrees(math.atan2(drop, max(distance, 1.0)))
+        return distance, self.compass(), float(pitch - self.player_pitch)
+
+    def in_sight(self) -> bool:
+        """Whether the straight line from the player to the tree keeps clear of walls."""
+        assert self.navigation is not None and self.goal_position is not None
+        ends = self.goal_position[None, :2]
+        return bool(self.navigation.line_of_sight(self.player_position[:2], ends, self.sight_wall_distance)[0])
+
+    def hits(self) -> bool:
+        """Whether ``attack`` pressed now would hit the tree: in reach, in sight, under the crosshair, in view."""
+        distance, yaw, pitch = self.aim()
+        half_width = math.degrees(math.atan2(self.tree_radius, max(distance, 1.0)))
+        if distance > self.reach or abs(yaw) > half_width or abs(pitch) > self.pitch_tolerance:
+            return False
+        return self.in_sight()
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        return {"is_success": success, "logs": self._felled, "chop_progress": self._progress}
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {"pov": self._pov()}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, _ = super().reset(seed=seed, options=options)
+        self._felled = 0
+        self._progress = 0
+        return obs, self._info(False)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        _, finished, timeout = self._advance(action)
+        reward, success = 0.0, False
+        if finished or self.variable("ARMOR") > 0:  # walked into the tree: the armor is picked up, the map ends
+            self._progress = 0
+            terminated = True
+        else:
+            pressed = int(np.asarray(action["attack"]).reshape(-1)[0]) != 0
+            self._progress = self._progress + 1 if pressed and self.hits() else 0
+            if self._progress >= self.chop_steps:
+                reward, self._progress = 1.0, 0
+                self._felled += 1
+            success = terminated = self._felled >= self.logs
+        truncated = timeout and not terminated
+        return self._obs(), reward, terminated, truncated, self._info(success)

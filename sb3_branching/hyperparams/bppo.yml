@@ -117,6 +117,22 @@ sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom-attack-reduced
   callback: *doom-attack-demo
 
+# the sparse Treechop analogue: +1 per log after 8 consecutive hits on the tree (DoomChopExpert's demonstrations)
+sb3_branching/DoomChop-v0: &doom-chop
+  <<: *doom-attack
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+"sb3_branching/DoomChop-v0:demo":
+  <<: *doom-chop
+  callback:
+    - sb3_branching.callbacks.LearnFromDemonstrations:
+        data_dir: null
+        env_name: DoomChop-v0
+        pretrain_steps: 1000
+        batch_size: 64
+        every_episodes: 8
+        gradient_steps: 50
+
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
 sb3_branching/MineRLNavigateDense-v0: &minerl
   # --vec-env ray: one Minecraft (a ~2 GB JVM) per actor and CPU; a game that hangs for 2 minutes is replaced

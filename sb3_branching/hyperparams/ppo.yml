@@ -64,6 +64,10 @@ sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom
   monitor_kwargs: "dict()"
 
+sb3_branching/DoomChop-v0:
+  <<: *doom-attack
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+
 "sb3_branching/DoomAttack-v0:relaxed":
   <<: *doom-attack
   policy: MultiInputPolicy

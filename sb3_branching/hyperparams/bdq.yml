@@ -115,6 +115,22 @@ sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom-attack-demo
   env_wrapper: *doom-reduced-wrappers
 
+# the sparse Treechop analogue (DoomChopExpert's demonstrations)
+sb3_branching/DoomChop-v0: &doom-chop
+  <<: *doom-attack
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+"sb3_branching/DoomChop-v0:demo":
+  <<: *doom-attack-demo
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  callback:
+    - sb3_branching.callbacks.LearnFromDemonstrations:
+        data_dir: null
+        env_name: DoomChop-v0
+        pretrain_steps: 1000
+        batch_size: 32
+        every_episodes: 0
+
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
 sb3_branching/MineRLNavigateDense-v0: &minerl
   # --vec-env ray: one Minecraft (a ~2 GB JVM) per actor and CPU; a game that hangs for 2 minutes is replaced
