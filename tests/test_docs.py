@@ -136,9 +136,12 @@ def test_python_blocks_are_run_or_marked_with_a_reason(path: Path):
 def _close_envs(namespace: dict[str, Any]) -> None:
     """Close the envs a page left open (Doom engines are processes)."""
     import gymnasium as gym
+    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.vec_env import VecEnv
 
     for value in list(namespace.values()):
+        if isinstance(value, BaseAlgorithm):  # a model built from an env id owns its envs
+            value = value.get_env()
         if isinstance(value, (gym.Env, VecEnv)):
             try:
                 value.close()

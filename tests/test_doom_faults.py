@@ -114,7 +114,13 @@ def test_engine_dies_with_its_owner(death: str) -> None:
 
 
 # --- an engine that dies under a live owner ---------------------------------------------------------------------
+def _new_children(before: set[int]) -> set[int]:
+    """This process' children that did not exist at ``before`` (other tests in the same worker may hold some)."""
+    return _children(os.getpid()) - before
+
+
 def test_close_after_the_engine_died_releases_everything_and_the_env_restarts() -> None:
+    before = _children(os.getpid())
     env = gym.make(ENV_ID)
     try:
         env.reset(seed=0)
@@ -127,7 +133,7 @@ def test_close_after_the_engine_died_releases_everything_and_the_env_restarts() 
         env.close()  # does not raise
         assert env.unwrapped.engine_pid is None
         assert _wait_until(_released([engine], files), timeout=1.0)
-        assert _children(os.getpid()) == set()  # the watchdog is gone too
+        assert _new_children(before) == set()  # the watchdog is gone too
         env.reset(seed=1)  # a new game
         assert env.unwrapped.engine_pid not in (None, engine)
         env.step(noop_action())
@@ -144,23 +150,25 @@ class _FailingInit(DoomNavigateEnv):
 
 
 def test_failed_game_set_up_leaves_no_folder_or_watchdog() -> None:
+    before = _children(os.getpid())
     env = _FailingInit()
     with pytest.raises(RuntimeError, match="task set-up failed"):
         env.reset(seed=0)
     assert env.tmpdir_seen is not None and not os.path.exists(env.tmpdir_seen)
-    assert _children(os.getpid()) == set()
+    assert _new_children(before) == set()
     env.close()
 
 
 def test_make_reset_close_cycles_leave_no_process_segment_or_folder() -> None:
     left: list[str] = []
+    before = _children(os.getpid())
     for cycle in range(20):
         env = gym.make(ENV_ID)
         env.reset(seed=cycle)
         files = _engine_files(env.unwrapped.engine_pid)
-        assert len(_children(os.getpid())) == 2  # the engine and its watchdog
+        assert len(_new_children(before)) == 2  # the engine and its watchdog
         env.close()
-        assert _children(os.getpid()) == set(), f"cycle {cycle}: processes left"
+        assert _new_children(before) == set(), f"cycle {cycle}: processes left"
         left += [path for path in files if os.path.exists(path)]
     assert left == []
 
