@@ -20,7 +20,8 @@ Steps (each resumable)::
 Each job is one process: ``<root>/runs/<section>/<job>/`` holds its Monitor logs (``*.monitor.csv``, gzip-compressed
 to ``*.monitor.csv.gz`` when the job is finished), ``<env>/args.yml`` and ``config.yml`` (what the report reads),
 and while it runs a checkpoint every ``--checkpoint-every`` env steps (the model, taken between rollouts, and the size
-of every Monitor log then). A finished job (``<job>.done``) is skipped; an interrupted one resumes from its
+of every Monitor log then: :mod:`sb3_branching.common.checkpoints`, shared with ``python -m sb3_branching train
+--checkpoint-every``). A finished job (``<job>.done``) is skipped; an interrupted one resumes from its
 checkpoint, its Monitor logs cut back to the checkpoint (episodes in progress at a checkpoint are not logged, so the
 curves' x-axis, env steps of finished episodes, runs slightly behind the true count after a resume). Wall times go
 to ``<root>/jobs.csv``; the report to ``<out>/<comparison>/`` and ``<out>/tables.md``.
@@ -31,11 +32,9 @@ from __future__ import annotations
 import argparse
 import csv
 import glob
-import gzip
 import importlib
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -45,9 +44,14 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from experiments import wall_times  # the jobs.csv table of the thesis experiments
-from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_branching.common.save_util import atomic_write
+from sb3_branching.common.checkpoints import (
+    TrainingCheckpoints,
+    compress_monitor_logs,
+    cut_monitor_logs,
+    read_checkpoint,
+    remove_checkpoints,
+)
 
 NAV = "sb3_branching/DoomNavigateDense-v0"
 TOY = "sb3_branching/HybridTarget-v0"
@@ -114,18 +118,6 @@ def jobs(sections: Sequence[str], seeds: Sequence[int], steps: int, toy_steps: i
 
 
 # --- one job (in its own process) -------------------------------------------------------------------------------------
-def _checkpoint_file(folder: str) -> str:
-    return os.path.join(folder, "checkpoint.json")
-
-
-def _read_checkpoint(folder: str) -> dict[str, Any] | None:
-    path = _checkpoint_file(folder)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as fh:
-        return json.load(fh)
-
-
 def _hyperparams(job: Job) -> tuple[dict[str, Any], dict[str, Any]]:
     """The entry's constructor keywords (with the job's policy_kwargs over its own) and its zoo keys."""
     from sb3_branching import zoo
@@ -181,54 +173,10 @@ def _write_run_files(job: Job, hyperparams: dict[str, Any], zoo_keys: dict[str, 
         yaml.safe_dump(json.loads(json.dumps(config, default=str)), fh)
 
 
-class Checkpoints(BaseCallback):
-    """
-    Every ``every`` env steps, between two rollouts (after the previous update, so the weights match
-    ``num_timesteps``): the model (an atomic save) and the size of every Monitor log, in ``checkpoint.json``.
-
-    :param folder: the job's folder
-    :param every: env steps between checkpoints
-    :param wall_before: wall seconds of the job's earlier segments
-    """
-
-    def __init__(self, folder: str, every: int, wall_before: float):
-        super().__init__()
-        self.folder, self.every, self.wall_before = folder, every, wall_before
-        self.start = time.perf_counter()
-        self.last = -1
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_rollout_start(self) -> None:
-        steps = self.model.num_timesteps
-        if self.last < 0:
-            self.last = steps
-        if steps - self.last < self.every:
-            return
-        self.last = steps
-        zip_name = f"checkpoint-{steps}.zip"
-        self.model.save(os.path.join(self.folder, zip_name))  # atomic (the CLI's classes: AtomicSaveMixin)
-        logs = {os.path.basename(f): os.path.getsize(f) for f in glob.glob(os.path.join(self.folder, "*.monitor.csv"))}
-        wall = self.wall_before + time.perf_counter() - self.start
-        state = {"zip": zip_name, "num_timesteps": steps, "monitor_bytes": logs, "wall_s": wall}
-        with atomic_write(_checkpoint_file(self.folder)) as fh:
-            fh.write(json.dumps(state).encode())
-        for old in glob.glob(os.path.join(self.folder, "checkpoint-*.zip")):
-            if os.path.basename(old) != zip_name:
-                os.unlink(old)
-
-
 def _restore_monitor_logs(folder: str, state: dict[str, Any]) -> int:
     """Cut the Monitor logs back to the checkpoint's sizes (later episodes are trained again); the next segment."""
     sizes = state["monitor_bytes"]
-    for path in glob.glob(os.path.join(folder, "*.monitor.csv")):
-        name = os.path.basename(path)
-        if name not in sizes:
-            os.unlink(path)  # written after the checkpoint
-        else:
-            with open(path, "r+b") as fh:
-                fh.truncate(sizes[name])
+    cut_monitor_logs(folder, sizes)
     return 1 + max((int(name.split("-")[0][1:]) for name in sizes), default=-1)
 
 
@@ -243,7 +191,7 @@ def run_one(job: Job) -> None:
     os.makedirs(folder, exist_ok=True)
     hyperparams, zoo_keys = _hyperparams(job)
     cls = zoo.algorithm_class(job.algo)  # the CLI's classes (atomic saves)
-    state = _read_checkpoint(folder)
+    state = read_checkpoint(folder)
     if state is None:
         for stale in glob.glob(os.path.join(folder, "*.monitor.csv")):
             os.unlink(stale)  # a start that died before its first checkpoint
@@ -256,18 +204,14 @@ def run_one(job: Job) -> None:
         model = cls.load(os.path.join(folder, state["zip"]), env=_make_env(job, zoo_keys, segment), device="cpu")
         wall_before = float(state["wall_s"])
         print(f"{job.name}: resuming at {model.num_timesteps} steps (segment {segment})", flush=True)
-    callback = Checkpoints(folder, job.checkpoint_every, wall_before)
+    callback = TrainingCheckpoints(folder, job.checkpoint_every, wall_before)  # checkpoint-<N>/ + checkpoint.json
     model.learn(max(job.steps - model.num_timesteps, 0), callback=callback, reset_num_timesteps=False)
     env = model.get_env()
     assert env is not None
     env.close()  # flushes and closes the Monitor logs
-    for path in glob.glob(os.path.join(folder, "*.monitor.csv")):
-        with open(path, "rb") as src, gzip.open(path + ".gz", "wb") as dst:
-            shutil.copyfileobj(src, dst)
-        os.unlink(path)
-    for path in glob.glob(os.path.join(folder, "checkpoint*")):
-        os.unlink(path)
-    wall = wall_before + time.perf_counter() - callback.start
+    wall = callback.wall_s()
+    compress_monitor_logs(folder, recursive=False)
+    remove_checkpoints(folder, state=True)
     with open(folder + ".done", "w") as fh:
         fh.write(f"{wall:.1f}\n")
     with open(os.path.join(job.extra["root"], "jobs.csv"), "a", newline="") as fh:
@@ -280,7 +224,7 @@ def run_one(job: Job) -> None:
 def remaining_steps(job: Job, root: str) -> int:
     if os.path.exists(job.folder(root) + ".done"):
         return 0
-    state = _read_checkpoint(job.folder(root))
+    state = read_checkpoint(job.folder(root))
     return job.steps - (state["num_timesteps"] if state else 0)
 
 
@@ -317,8 +261,8 @@ def train(root: str, job_list: list[Job], workers: int) -> int:
 
 # --- report -------------------------------------------------------------------------------------------------------
 def report(root: str, out: str) -> None:
-    """One :func:`sb3_branching.report.write_report` per comparison over the finished runs (their logs decompressed
-    beside the ``.gz`` files meanwhile), and ``tables.md`` with every summary and the wall times."""
+    """One :func:`sb3_branching.report.write_report` per comparison over the finished runs (it reads their
+    ``*.monitor.csv.gz``), and ``tables.md`` with every summary and the wall times."""
     from sb3_branching.report import write_report
 
     labels_of = {model: label for models in MODELS.values() for model, *_, label in models}
@@ -329,17 +273,8 @@ def report(root: str, out: str) -> None:
         if not runs:
             print(f"{name}: no finished runs")
             continue
-        unpacked = []
-        try:
-            for path in (p for run in runs for p in glob.glob(os.path.join(run, "*.monitor.csv.gz"))):
-                with gzip.open(path, "rb") as src, open(path[: -len(".gz")], "wb") as dst:
-                    shutil.copyfileobj(src, dst)
-                unpacked.append(path[: -len(".gz")])
-            labels = {run: labels_of[os.path.basename(run).rsplit("-seed", 1)[0]] for run in runs}
-            result = write_report(runs, os.path.join(out, name), smooth=20, labels=labels)
-        finally:
-            for path in unpacked:
-                os.unlink(path)
+        labels = {run: labels_of[os.path.basename(run).rsplit("-seed", 1)[0]] for run in runs}
+        result = write_report(runs, os.path.join(out, name), smooth=20, labels=labels)
         print(f"{name}: {len(result['runs'])} runs ({len(result['failed'])} without episodes) -> {os.path.join(out, name)}")
         with open(os.path.join(out, name, "summary.md")) as fh:
             parts.append(f"## {name}\n\n" + fh.read().split("\n", 1)[1].strip() + "\n")

@@ -3,20 +3,32 @@ The thesis' experiments (4.4: Tables 4.1/4.2, Figures 4.7-4.11) on the ViZDoom t
 MineRL user runs: ``python -m sb3_branching train`` with the entries of ``sb3_branching/hyperparams/`` (only the env
 id differs).
 
-Steps (each resumable: finished jobs are skipped, so an interrupted run continues where it stopped)::
+Steps (each resumable)::
 
+    python benchmarks/experiments.py list                # every job, what is done, the time estimate
     python benchmarks/experiments.py record              # expert demonstrations, recorded once (fixed seeds)
     python benchmarks/experiments.py train --workers 2   # every training job (see JOBS), 2 at a time
     python benchmarks/experiments.py test                # navigation *_DEMO agents, dense and sparse DoomNavigate-v0
     python benchmarks/experiments.py report              # tables + plots (sb3_branching.report), thesis names
-    python benchmarks/experiments.py all --workers 2     # the four in a row
+    python benchmarks/experiments.py all --workers 2     # record, train, test, report in a row
 
-Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO relaxed and
-A2C + BranchingPolicy on DoomNavigateDense-v0 and DoomAttack-v0), ``reduced`` (BPPO, BPPO_DEMO on the reduced action
-space), ``ablation`` (joint branch loss, fixed std) and ``extra`` (stock PPO + BranchingPolicy, one seed).
-``--sections``, ``--seeds``, ``--steps`` and ``--only`` (substring of the job name) select what runs. Every job
-writes its rl-zoo3 log folder under ``<root>/runs/<section>/<job>/``, its console output to ``<job>.log`` and its
-wall time to ``<root>/jobs.csv``.
+Tasks (``--tasks``, default ``nav chop``): ``nav`` = DoomNavigateDense-v0 (MineRLNavigateDense), ``chop`` = the sparse
+DoomChop-v0 (MineRLTreechop: +1 per log after a run of hits on the tree), ``attack`` = DoomAttack-v0 (kept, not in the
+default campaign). Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO
+relaxed and A2C + BranchingPolicy), ``reduced`` (BPPO, BPPO_DEMO on the reduced action space), ``ablation`` (joint
+branch loss, fixed std, the default network instead of the thesis'; navigation) and ``extra`` (stock PPO +
+BranchingPolicy, one seed). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
+and ``--only`` (substring of the job name) select what runs.
+
+Every job is one ``python -m sb3_branching train ... --checkpoint-every N`` process (``--checkpoint-every``, default
+25,000 env steps), writing its rl-zoo3 run folder under ``<root>/runs/<section>/<job>/`` and its console output to
+``<job>.log``. A finished job (``<job>.done``) is skipped; an interrupted one (killed, crashed, Ctrl-C) is resumed
+from its last checkpoint with ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo_resume`:
+same run folder, Monitor logs cut back to the checkpoint, step count and schedules continued, no second
+pretraining); one that died before its first checkpoint starts again. When a job finishes, its Monitor logs are
+gzip-compressed (``*.monitor.csv.gz``, which the report reads), so that the run folders can be committed, and its
+training wall time (all segments) goes to ``<root>/jobs.csv``. ``list`` and ``train`` print the estimated time of
+what is left from measured env steps/s (:data:`RATES`, replaced by the rates of this root's finished jobs).
 """
 
 from __future__ import annotations
@@ -26,6 +38,7 @@ import csv
 import glob
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -36,7 +49,12 @@ from dataclasses import dataclass
 NAV = "sb3_branching/DoomNavigateDense-v0"
 SPARSE = "sb3_branching/DoomNavigate-v0"
 ATTACK = "sb3_branching/DoomAttack-v0"
-TASKS = {"nav": NAV, "attack": ATTACK}
+CHOP = "sb3_branching/DoomChop-v0"
+TASKS = {"nav": NAV, "attack": ATTACK, "chop": CHOP}
+#: the tasks of the campaign (issue 17): dense navigation and the sparse Treechop analogue
+DEFAULT_TASKS = ["nav", "chop"]
+DEFAULT_STEPS = 250_000
+DEFAULT_CHECKPOINT_EVERY = 25_000
 #: (model name, algo, variant or None, uses demonstrations)
 MAIN_MODELS = [
     ("bppo", "bppo", None, False),
@@ -47,7 +65,11 @@ MAIN_MODELS = [
     ("a2c-branching", "a2c", None, False),
 ]
 REDUCED_MODELS = [("bppo-reduced", "bppo", "reduced", False), ("bppo-demo-reduced", "bppo", "demo-reduced", True)]
-ABLATION_MODELS = [("bppo-joint", "bppo", "joint", False), ("bppo-fixed-std", "bppo", "fixed-std", False)]
+ABLATION_MODELS = [
+    ("bppo-joint", "bppo", "joint", False),
+    ("bppo-fixed-std", "bppo", "fixed-std", False),
+    ("bppo-default-network", "bppo", "default-network", False),
+]
 #: stock PPO with this package's BranchingPolicy (the sb3_branching/hyperparams/ppo.yml entries), one seed per task
 EXTRA_MODELS = [("ppo-branching", "ppo", None, False)]
 #: the thesis' name of each model above, in the tables and plots (the report adds " (reduced)" for the runs on the
@@ -63,6 +85,7 @@ THESIS_NAMES = {
     "bppo-demo-reduced": "BPPO_DEMO",
     "bppo-joint": "BPPO (joint loss)",
     "bppo-fixed-std": "BPPO (fixed std)",
+    "bppo-default-network": "BPPO (default network)",
     "ppo-branching": "PPO",
 }
 
@@ -79,6 +102,7 @@ class Job:
     demos: bool
     seed: int
     steps: int
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
 
     @property
     def name(self) -> str:
@@ -92,40 +116,65 @@ class Job:
         return os.path.join(root, "runs", self.section, self.name)
 
     def command(self, root: str) -> list[str]:
+        """The command that starts the job."""
         cmd = [sys.executable, "-m", "sb3_branching", "train", "--algo", self.algo, "--env", self.env_id]
         cmd += ["-n", str(self.steps), "--seed", str(self.seed), "--num-threads", "1", "-f", self.folder(root)]
-        cmd += ["--eval-freq", "-1", "--save-freq", "-1"]
+        cmd += ["--eval-freq", "-1", "--save-freq", "-1", "--checkpoint-every", str(self.checkpoint_every)]
         if self.variant:
             cmd += ["--variant", self.variant]
         if self.demos:
             cmd += ["--demos", demo_dir(root, self.task)]
         return cmd
 
+    def checkpoint(self, root: str) -> tuple[str, dict] | None:
+        """The run folder of an interrupted start of this job and its checkpoint state (``None``: none)."""
+        from sb3_branching.common.checkpoints import STATE_FILE, read_checkpoint
+
+        for path in sorted(glob.glob(os.path.join(self.folder(root), self.algo, "*", STATE_FILE))):
+            state = read_checkpoint(os.path.dirname(path))
+            if state is not None:
+                return os.path.dirname(path), state
+        return None
+
+    def remaining(self, root: str) -> int:
+        """Env steps the job has still to train (0 when done)."""
+        if os.path.exists(_done_marker(self, root)):
+            return 0
+        found = self.checkpoint(root)
+        return max(self.steps - (found[1]["num_timesteps"] if found else 0), 0)
+
 
 def demo_dir(root: str, task: str) -> str:
     return os.path.join(root, "demos", task)
 
 
-def jobs(sections: Sequence[str], seeds: Sequence[int], steps: int, ablation_seeds: Sequence[int]) -> list[Job]:
-    """The job list, in the order they are started (demonstration-free navigation jobs first)."""
+def jobs(
+    sections: Sequence[str],
+    seeds: Sequence[int],
+    steps: int,
+    ablation_seeds: Sequence[int],
+    tasks: Sequence[str] = DEFAULT_TASKS,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+) -> list[Job]:
+    """The job list, in the order they are started (seed by seed; within a seed, task by task as in ``tasks``)."""
     out: list[Job] = []
     plan = {
-        "main": [(task, m, seeds) for task in TASKS for m in MAIN_MODELS],
-        "reduced": [(task, m, ablation_seeds) for task in TASKS for m in REDUCED_MODELS],
-        "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS],
-        "extra": [(task, m, seeds[:1]) for task in TASKS for m in EXTRA_MODELS],
+        "main": [(task, m, seeds) for task in tasks for m in MAIN_MODELS],
+        "reduced": [(task, m, ablation_seeds) for task in tasks for m in REDUCED_MODELS],
+        "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS] if "nav" in tasks else [],
+        "extra": [(task, m, seeds[:1]) for task in tasks for m in EXTRA_MODELS],
     }
     for section in sections:
         # seed by seed, so that a partial run has every model at the first seeds
         for seed in sorted({s for _, _, job_seeds in plan[section] for s in job_seeds}):
             for task, (model, algo, variant, demos), job_seeds in plan[section]:
                 if seed in job_seeds:
-                    out.append(Job(section, task, model, algo, variant, demos, seed, steps))
+                    out.append(Job(section, task, model, algo, variant, demos, seed, steps, checkpoint_every))
     return out
 
 
 # --- record ---------------------------------------------------------------------------------------------------------
-def record(root: str, episodes: int, tasks: Sequence[str] = tuple(TASKS)) -> None:
+def record(root: str, episodes: int, tasks: Sequence[str] = DEFAULT_TASKS) -> None:
     """Record ``episodes`` episodes of each scripted expert in MineRL's dataset format (skipped when present)."""
     import gymnasium as gym
 
@@ -136,6 +185,7 @@ def record(root: str, episodes: int, tasks: Sequence[str] = tuple(TASKS)) -> Non
     experts = {
         "nav": (NAV, {}, lambda: vizdoom.DoomNavigateExpert(noise=0.0, seed=1234)),
         "attack": (ATTACK, {"expert_info": True}, lambda: vizdoom.DoomAttackExpert(seed=1234)),
+        "chop": (CHOP, {}, lambda: vizdoom.DoomChopExpert(seed=1234)),
     }
     for task in tasks:
         env_id, kwargs, make_expert = experts[task]
@@ -157,12 +207,72 @@ def record(root: str, episodes: int, tasks: Sequence[str] = tuple(TASKS)) -> Non
 
 
 # --- train ----------------------------------------------------------------------------------------------------------
+#: env steps/s of one job (one torch thread) on the 2-core build machine (AMD EPYC, AVX2) with the other core busy:
+#: BPPO and stock PPO + BranchingPolicy with the thesis network, and BPPO with the default network, from the 150k-step
+#: runs of benchmarks/results/defaults/jobs.csv (8 envs x 128 steps); BDQ, PPO_RELAXED and A2C from the 16k-step runs
+#: of benchmarks/RESULTS.md (nav rows); the demonstration variants: the base rate over the wall-time ratio of those
+#: 16k runs (interleaved BC / DQfD batches, the pretraining amortised). :func:`rates` replaces them by the rates of
+#: this root's finished jobs.
+RATES = {
+    "bppo": 84.0,
+    "bdq": 43.0,
+    "ppo-relaxed": 207.0,
+    "a2c-branching": 108.0,
+    "ppo-branching": 74.0,
+    "bppo-default-network": 220.0,
+}
+RATES.update({"bppo-demo": RATES["bppo"] / 1.64, "bdq-demo": RATES["bdq"] / 1.5})
+RATES.update({"bppo-reduced": RATES["bppo"], "bppo-demo-reduced": RATES["bppo-demo"]})
+RATES.update({"bppo-joint": RATES["bppo"], "bppo-fixed-std": RATES["bppo"]})
+#: finished jobs shorter than this are left out of the measured rates (their fixed costs dominate)
+MIN_MEASURED_STEPS = 50_000
+
+
 def _done_marker(job: Job, root: str) -> str:
     return job.folder(root) + ".done"
 
 
+def _model_of(job_name: str) -> str:
+    """``nav-bppo-demo-seed0`` -> ``bppo-demo``."""
+    return re.sub(r"-seed\d+$", "", job_name.split("-", 1)[1])
+
+
+def rates(root: str) -> dict[str, float]:
+    """Env steps/s per model: :data:`RATES`, replaced by the mean rate of this root's finished jobs (``jobs.csv``)."""
+    out = dict(RATES)
+    path = os.path.join(root, "jobs.csv")
+    measured: dict[str, list[float]] = {}
+    if os.path.exists(path):
+        with open(path, newline="") as fh:
+            for row in csv.reader(fh):
+                if len(row) >= 8 and row[6] == "0" and int(row[5]) >= MIN_MEASURED_STEPS and float(row[7]) > 0:
+                    measured.setdefault(_model_of(row[1]), []).append(int(row[5]) / float(row[7]))
+    out.update({model: sum(values) / len(values) for model, values in measured.items()})
+    return out
+
+
+def estimate(job_list: list[Job], root: str, workers: int) -> str:
+    """One line: what is done, what is left and how long it takes with ``workers`` jobs at a time."""
+    rate = rates(root)
+    left = {job.name: job.remaining(root) for job in job_list}
+    done = sum(os.path.exists(_done_marker(j, root)) for j in job_list)
+    resumed = sum(0 < left[j.name] < j.steps for j in job_list)
+    seconds = sum(left[j.name] / rate[j.model] for j in job_list) / max(workers, 1)
+    return (
+        f"{len(job_list)} jobs: {done} done, {resumed} to resume from a checkpoint, {len(job_list) - done - resumed} "
+        f"to start; {sum(left.values()):,} env steps to go; estimate {seconds / 3600:.1f} h with {workers} workers "
+        "(measured env steps/s per job: " + ", ".join(f"{m} {rate[m]:.0f}" for m in sorted({j.model for j in job_list})) + ")"
+    )
+
+
 def run_job(job: Job, root: str) -> tuple[Job, int, float]:
-    """Run one job (skipped when its ``.done`` marker exists); returns (job, exit code, wall seconds)."""
+    """
+    Run one job: skipped when its ``.done`` marker exists, resumed from its checkpoint when it has one, else started
+    (again: a start that died before its first checkpoint is removed first). A job that finished has its Monitor
+    logs compressed and its ``.done`` marker written. Returns (job, exit code, training wall seconds of all segments).
+    """
+    from sb3_branching.common.checkpoints import compress_monitor_logs
+
     marker = _done_marker(job, root)
     if os.path.exists(marker):
         return job, 0, 0.0
@@ -170,26 +280,38 @@ def run_job(job: Job, root: str) -> tuple[Job, int, float]:
         print(f"{job.name}: no demonstrations in {demo_dir(root, job.task)} (run the 'record' step first)")
         return job, 2, 0.0
     os.makedirs(os.path.dirname(marker), exist_ok=True)
+    found = job.checkpoint(root)
+    if found is not None:
+        run_dir, state = found
+        cmd, wall_before = [sys.executable, "-m", "sb3_branching", "train", "--resume", run_dir], float(state["wall_s"])
+    else:
+        if os.path.isdir(job.folder(root)):
+            shutil.rmtree(job.folder(root))  # a start without checkpoint: its logs would be counted twice
+        cmd, wall_before = job.command(root), 0.0
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.perf_counter()
-    with open(job.folder(root) + ".log", "w") as log:
-        log.write(" ".join(job.command(root)) + "\n")
+    with open(job.folder(root) + ".log", "a") as log:
+        log.write(" ".join(cmd) + "\n")
         log.flush()
-        rc = subprocess.call(job.command(root), stdout=log, stderr=subprocess.STDOUT, env=env)
-    wall = time.perf_counter() - start
+        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+    wall = wall_before + time.perf_counter() - start
     if rc == 0:
-        with open(marker, "w") as fh:
-            fh.write(f"{wall:.1f}\n")
+        if job.checkpoint(root) is not None or not glob.glob(os.path.join(job.folder(root), job.algo, "*", "*.zip")):
+            rc = 3  # (never: train exits 130 when it stops early and removes its checkpoint when it finishes)
+        else:
+            compress_monitor_logs(job.folder(root))
+            with open(marker, "w") as fh:
+                fh.write(f"{wall:.1f}\n")
     with open(os.path.join(root, "jobs.csv"), "a", newline="") as fh:
         csv.writer(fh).writerow([job.section, job.name, job.algo, job.variant or "", job.seed, job.steps, rc, f"{wall:.1f}"])
     return job, rc, wall
 
 
 def train(root: str, job_list: list[Job], workers: int) -> int:
-    """Run the jobs, ``workers`` at a time; returns the number of failed jobs."""
+    """Run the unfinished jobs, ``workers`` at a time; returns the number of failed jobs."""
     failed = 0
     todo = [j for j in job_list if not os.path.exists(_done_marker(j, root))]
-    print(f"{len(job_list)} jobs, {len(job_list) - len(todo)} already done, {len(todo)} to run with {workers} workers")
+    print(estimate(job_list, root, workers), flush=True)
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for future in as_completed([pool.submit(run_job, j, root) for j in todo]):
             job, rc, wall = future.result()
@@ -225,8 +347,13 @@ def test(root: str, episodes: int, workers: int) -> None:
             commands.append(cmd + ["--deterministic", "--verbose", "0"])
 
     def play(cmd: list[str]) -> None:
+        from sb3_branching.common.checkpoints import compress_monitor_logs
+
         print(" ".join(cmd), flush=True)
         subprocess.check_call(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), stdout=subprocess.DEVNULL)
+        run_dir, name = cmd[cmd.index("-f") + 1], cmd[cmd.index("--test-name") + 1]
+        for folder in glob.glob(os.path.join(run_dir, "*", "*", "tests", name)):
+            compress_monitor_logs(folder)  # committed with the run
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
         list(pool.map(play, commands))
@@ -305,21 +432,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--root", default="logs/experiments", help="demonstrations, runs and jobs.csv go here")
     parser.add_argument("--out", default="benchmarks/results", help="report folder (tables, PNGs)")
     parser.add_argument("--sections", nargs="+", default=["main", "reduced", "ablation", "extra"])
+    parser.add_argument(
+        "--tasks", nargs="+", default=DEFAULT_TASKS, choices=list(TASKS), help="tasks of the jobs and of 'record'"
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--ablation-seeds", nargs="+", type=int, default=[0, 1], help="seeds of reduced/ablation")
-    parser.add_argument("--steps", type=int, default=16384, help="env steps per training run")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="env steps per training run")
+    parser.add_argument("--checkpoint-every", type=int, default=DEFAULT_CHECKPOINT_EVERY, help="env steps between checkpoints")
     parser.add_argument("--workers", type=int, default=2, help="training jobs at a time (one core each)")
     parser.add_argument("--only", default=None, help="only jobs whose name contains this")
     parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes per task")
-    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS), help="tasks of 'record'")
     parser.add_argument("--test-episodes", type=int, default=50)
     args = parser.parse_args(argv)
-    job_list = jobs(args.sections, args.seeds, args.steps, args.ablation_seeds)
+    job_list = jobs(args.sections, args.seeds, args.steps, args.ablation_seeds, args.tasks, args.checkpoint_every)
     if args.only:
         job_list = [j for j in job_list if args.only in j.name]
     if args.step == "list":
         for job in job_list:
-            print(job.section, " ".join(job.command(args.root)))
+            found = None if os.path.exists(_done_marker(job, args.root)) else job.checkpoint(args.root)
+            status = "done" if found is None and job.remaining(args.root) == 0 else "new"
+            cmd = job.command(args.root)
+            if found is not None:
+                status = f"resume at {found[1]['num_timesteps']:,}"
+                cmd = [sys.executable, "-m", "sb3_branching", "train", "--resume", found[0]]
+            print(f"{job.section:8s} {job.name:32s} {status:18s} {job.remaining(args.root):>9,d} to go  {' '.join(cmd)}")
+        print(estimate(job_list, args.root, args.workers))
         return 0
     failed = 0
     if args.step in ("record", "all"):

@@ -37,38 +37,21 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import yaml
-from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_branching.callbacks import LearnFromDemonstrations
-from sb3_branching.common.save_util import ModelLoadError
 from sb3_branching.zoo import (
     CLIError,
-    algorithm_class,
-    check_env_id,
-    check_hyperparams,
-    check_key_values,
     default_hyperparams_file,
-    import_gym_packages,
-    parse_literal,
     register_algorithms,
     resolve_hyperparams,
 )
-from sb3_branching.zoo_vec_env import (
-    RAY_ENTRY_KEY,
-    add_vec_env_flags,
-    drop_option,
-    vec_env_choice,
-    zoo_train_arguments,
-    zoo_vec_env,
-)
+from sb3_branching.zoo_runs import episode_log_name, find_run, load_for_test, make_test_env, run_parser
+from sb3_branching.zoo_train import PROG, train
 
 __all__ = [
     "CLIError",
@@ -84,308 +67,10 @@ __all__ = [
     "train",
 ]
 
-PROG = "python -m sb3_branching"
-
-
-# --- train ----------------------------------------------------------------------------------------------------------
-def _zoo_train_flags(argv: Sequence[str]) -> argparse.Namespace:
-    """The rl-zoo3 train flags this command reads before it hands the command line on (the zoo keeps its defaults)."""
-    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    parser.add_argument("--algo")
-    parser.add_argument("--env")
-    parser.add_argument("-conf", "--conf-file", dest="conf")
-    parser.add_argument("--gym-packages", nargs="+", default=[])
-    parser.add_argument("-params", "--hyperparams", nargs="+")
-    parser.add_argument("--env-kwargs", nargs="+")
-    parser.add_argument("--eval-env-kwargs", nargs="+")
-    flags, _ = parser.parse_known_args(list(argv))
-    if not flags.algo or not flags.env:
-        raise CLIError("--algo and --env are required (e.g. --algo bppo --env sb3_branching/DoomNavigateDense-v0)")
-    return flags
-
-
-def _run_zoo_train(args: Sequence[str]) -> None:
-    """``rl_zoo3.train.train()`` on ``args``: the zoo's script reads ``sys.argv`` (rl-zoo3's own CLI hands it on so)."""
-    import rl_zoo3.train
-
-    saved = sys.argv
-    sys.argv = [f"{PROG} train", *args]
-    try:
-        rl_zoo3.train.train()
-    finally:
-        sys.argv = saved
-
-
-def train(argv: Sequence[str] | None = None) -> None:
-    """
-    ``python -m sb3_branching train --algo ALGO --env ID [rl-zoo3 train flags] [--variant NAME] [--demos DIR]``.
-
-    :param argv: the arguments after ``train`` (default: ``sys.argv[2:]``)
-    :raises CLIError: for a bad flag value, a missing hyperparameter entry, an unknown hyperparameter or callback
-        argument, a ``-params`` item that is not ``KEY:VALUE`` with a Python value (``main`` prints it and exits 2);
-        nothing is created then
-    """
-    argv = list(sys.argv[2:] if argv is None else argv)
-    ours = argparse.ArgumentParser(prog=f"{PROG} train", add_help=False, allow_abbrev=False)
-    ours.add_argument("--variant", default=None, help="use the hyperparameter entry '<env id>:<variant>'")
-    ours.add_argument("--demos", default=None, metavar="DIR", help="demonstration dataset (selects the 'demo' variant)")
-    add_vec_env_flags(ours)
-    extra, rest = ours.parse_known_args(argv)
-    register_algorithms()
-    if "-h" in rest or "--help" in rest:
-        print(
-            f"{PROG} train: rl-zoo3's train with bppo/bdq registered (--algo and --env are required).\n"
-            "  --variant NAME   use the entry '<env id>:<NAME>' of the hyperparameter file (reduced, demo, ...)\n"
-            "  --demos DIR      demonstration dataset for the entry's LearnFromDemonstrations callback\n"
-            "                   (without --variant: the 'demo' variant)\n"
-            "  --vec-env {dummy,subproc,ray}  VecEnv class (subproc: sb3_branching's SubprocVecEnv; ray: RayVecEnv)\n"
-            "  --n-envs N       number of envs (overrides the entry's n_envs)\n"
-            "  --envs-per-actor N, --ray-address ADDRESS, --ray-kwargs KEY:VALUE ...\n"
-            "                   RayVecEnv arguments (with --vec-env ray; also the entry's ray_vec_env_kwargs)\n"
-            "  -conf FILE       hyperparameter file (default: the packaged sb3_branching/hyperparams/<algo>.yml)\n\n"
-            "rl-zoo3 flags:"
-        )
-        _run_zoo_train(["--help"])
-        return
-    zoo = _zoo_train_flags(rest)
-    algorithm = algorithm_class(zoo.algo)
-    if extra.demos is not None:
-        if not os.path.isdir(extra.demos):
-            raise CLIError(f"--demos {extra.demos}: not a directory")
-        extra.variant = extra.variant or "demo"
-    if extra.variant is not None and not extra.variant.strip():
-        raise CLIError("--variant must not be empty")
-    if zoo.conf and not os.path.exists(zoo.conf) and zoo.conf.endswith((".yml", ".yaml", ".py")):
-        raise CLIError(f"-conf {zoo.conf}: no such file")
-    import_gym_packages(zoo.gym_packages)
-    check_env_id(zoo.env)
-    params = check_key_values(zoo.hyperparams, "-params")
-    check_key_values(zoo.env_kwargs, "--env-kwargs")
-    check_key_values(zoo.eval_env_kwargs, "--eval-env-kwargs")
-    conf = zoo.conf or default_hyperparams_file(zoo.algo)
-    tmp: str | None = None
-    forwarded = list(rest)
-    if conf is not None and conf.endswith((".yml", ".yaml")):
-        key, entry = resolve_hyperparams(conf, zoo.env, extra.variant, extra.demos)
-        cli_keys = RAY_ENTRY_KEY in entry
-        choice = vec_env_choice(extra, entry, f"{conf} entry '{key}'", params)  # takes its keys out of the entry
-        check_hyperparams(algorithm, entry, f"{conf} entry '{key}'", params)
-        if extra.variant is not None or cli_keys:
-            fd, tmp = tempfile.mkstemp(prefix="sb3_branching_hyperparams_", suffix=".yml")
-            with os.fdopen(fd, "w") as fh:
-                yaml.safe_dump({zoo.env: entry}, fh, sort_keys=False)
-            conf = tmp
-        if not zoo.conf or tmp is not None:
-            forwarded = drop_option(forwarded, ("-conf", "--conf-file")) + ["-conf", conf]
-    elif extra.variant is not None:
-        raise CLIError("--variant and --demos need a YAML hyperparameter file (-conf FILE.yml)")
-    else:
-        choice = vec_env_choice(extra, {}, f"-conf {conf}", params)
-        check_hyperparams(algorithm, {}, f"-conf {conf}", params)
-    forwarded = zoo_train_arguments(forwarded, extra, params, choice.kind)
-    try:
-        with zoo_vec_env(choice):
-            _run_zoo_train(forwarded)
-    finally:
-        if tmp is not None:
-            os.unlink(tmp)
-
-
-# --- trained runs (enjoy, record-video) -----------------------------------------------------------------------------
-def _run_parser(prog: str, description: str) -> argparse.ArgumentParser:
-    """The flags of a command that loads a trained run and plays it (rl-zoo3's ``enjoy``/``record_video`` names)."""
-    parser = argparse.ArgumentParser(prog=prog, description=description, allow_abbrev=False)
-    add = parser.add_argument
-    add("--algo", required=True, help="algorithm of the run (bppo, bdq, ppo, a2c, ...)")
-    add("--env", required=True, help="gymnasium id the run was trained on")
-    add("-f", "--folder", default="logs", help="train's log folder (-f; default: logs)")
-    add("--exp-id", type=int, default=0, help="run id (default 0: the latest run; -1: no run folder)")
-    add("--load-best", action="store_true", help="load best_model.zip (written with --eval-freq)")
-    add("--load-checkpoint", type=int, metavar="STEPS", help="load the checkpoint rl_model_STEPS_steps.zip")
-    add("--load-last-checkpoint", action="store_true", help="load the latest checkpoint")
-    add("--n-envs", type=int, default=1, help="envs played at once")
-    add("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="env constructor arguments (Python literals)")
-    add("--seed", type=int, default=0, help="seed of the test envs")
-    add("--deterministic", action="store_true", help="deterministic actions (the default except on Atari/MiniGrid)")
-    add("--stochastic", action="store_true", help="sample the actions")
-    add("--norm-reward", action="store_true", help="normalise rewards (runs trained with VecNormalize)")
-    add("--no-render", action="store_true", help=argparse.SUPPRESS)  # rl-zoo3's flag: no extra render() here
-    add("--custom-objects", action="store_true", help=argparse.SUPPRESS)  # rl-zoo3's flag: always on here
-    add("--gym-packages", nargs="+", default=[], help="modules to import (they register env ids)")
-    add("--device", default="auto", help="PyTorch device")
-    add("--num-threads", type=int, default=-1, help="PyTorch threads (-1: the default)")
-    add("--verbose", type=int, default=1, help="0: quiet, 1: what was loaded and written")
-    return parser
-
-
-def _test_name(env_id: str, env_kwargs: dict[str, Any] | None) -> str:
-    name = env_id.split("/")[-1]
-    for key, value in sorted((env_kwargs or {}).items()):
-        name += f"-{key}={value}"
-    return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)
-
-
-def _literal_items(items: Sequence[str], flag: str) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        key, sep, text = item.partition(":")
-        try:
-            if not sep or not key:
-                raise ValueError("no ':'")
-            out[key] = parse_literal(text)
-        except (SyntaxError, ValueError, TypeError):
-            raise CLIError(f"{flag} {item}: expected KEY:VALUE with a Python literal (e.g. dense:False)") from None
-    return out
-
-
-def _test_env_kwargs(hyperparams: dict[str, Any], params_dir: str) -> dict[str, Any]:
-    """The training run's env kwargs: its config's, replaced by those of train's ``--env-kwargs`` (``args.yml``)."""
-    env_kwargs = dict(hyperparams.pop("env_kwargs", None) or {})
-    args_file = os.path.join(params_dir, "args.yml")
-    if os.path.isfile(args_file):
-        with open(args_file) as fh:
-            saved_args = yaml.load(fh, Loader=yaml.UnsafeLoader)  # written by rl-zoo3 (an OrderedDict)
-        if saved_args.get("env_kwargs") is not None:
-            env_kwargs = dict(saved_args["env_kwargs"])
-    return env_kwargs
-
-
-def _info_keywords(hyperparams: dict[str, Any], source: str) -> tuple[str, ...]:
-    """The ``info_keywords`` of the training config's ``monitor_kwargs`` (logged with each test episode)."""
-    monitor_kwargs = hyperparams.pop("monitor_kwargs", None) or {}
-    try:
-        if isinstance(monitor_kwargs, str):
-            monitor_kwargs = parse_literal(monitor_kwargs)
-        return tuple(monitor_kwargs.get("info_keywords", ()))
-    except (SyntaxError, ValueError, TypeError, AttributeError):
-        raise CLIError(f"{source}: monitor_kwargs {monitor_kwargs!r} is not a dict of literals") from None
-
-
-def _load_for_test(
-    algorithm: type[BaseAlgorithm], model_path: str, env: Any, hyperparams: dict[str, Any], device: str, seed: int
-) -> BaseAlgorithm:
-    """``algorithm.load`` for playing: off-policy models with a 1-transition replay buffer, schedules as constants."""
-    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
-    kwargs: dict[str, Any] = {"seed": seed}
-    if issubclass(algorithm, OffPolicyAlgorithm):
-        kwargs["buffer_size"] = 1
-        if "optimize_memory_usage" in hyperparams:
-            kwargs["optimize_memory_usage"] = False
-    if "HerReplayBuffer" in str(hyperparams.get("replay_buffer_class", "")):
-        kwargs["env"] = env
-    custom_objects = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0}
-    try:
-        return algorithm.load(model_path, custom_objects=custom_objects, device=device, **kwargs)
-    except ModelLoadError as exc:  # a damaged zip: one line, exit 2
-        raise CLIError(str(exc)) from None
-
-
-@dataclass
-class _TrainedRun:
-    """
-    A trained run as ``enjoy`` and ``record-video`` play it.
-
-    :param algorithm: the algorithm class of ``--algo``
-    :param gym_id: the env id
-    :param name_prefix: rl-zoo3's name of the model (``final-model-<algo>-<env>``, ``best-model-...``, ...)
-    :param model_path: the model zip
-    :param run_dir: the run folder (``<folder>/<algo>/<env>_<id>``)
-    :param hyperparams: the saved config for ``create_test_env`` (``env_kwargs``, ``monitor_kwargs`` taken out)
-    :param stats_path: the ``VecNormalize`` statistics folder, or ``None``
-    :param env_kwargs: the env kwargs of the training run, updated with ``--env-kwargs``
-    :param cli_env_kwargs: the ``--env-kwargs``
-    :param info_keywords: the ``info_keywords`` of the config's ``monitor_kwargs``
-    :param deterministic: whether to act deterministically (``--deterministic``/``--stochastic``, rl-zoo3's default)
-    """
-
-    algorithm: type[BaseAlgorithm]
-    gym_id: str
-    name_prefix: str
-    model_path: str
-    run_dir: str
-    hyperparams: dict[str, Any]
-    stats_path: str | None
-    env_kwargs: dict[str, Any]
-    cli_env_kwargs: dict[str, Any]
-    info_keywords: tuple[str, ...]
-    deterministic: bool
-
-
-def _find_run(args: argparse.Namespace) -> _TrainedRun:
-    """
-    The run of :func:`_run_parser`'s flags: ``rl_zoo3.utils.get_model_path`` and ``get_saved_hyperparams``.
-
-    :param args: the parsed flags
-    :return: the run
-    :raises CLIError: for an unknown algorithm or env id, bad ``--env-kwargs``, ``--n-envs < 1``, a missing run folder
-        or model (naming the path)
-    """
-    from huggingface_sb3 import EnvironmentName
-    from rl_zoo3 import get_saved_hyperparams
-    from rl_zoo3.exp_manager import ExperimentManager
-    from rl_zoo3.utils import get_model_path
-
-    if args.n_envs < 1:
-        raise CLIError(f"--n-envs must be >= 1, got {args.n_envs}")
-    algorithm = algorithm_class(args.algo)
-    import_gym_packages(args.gym_packages)
-    check_env_id(args.env)
-    cli_env_kwargs = _literal_items(args.env_kwargs, "--env-kwargs")
-    env_name = EnvironmentName(args.env)
-    checkpoint = None if args.load_checkpoint is None else str(args.load_checkpoint)
-    try:
-        name_prefix, model_path, run_dir = get_model_path(
-            args.exp_id, args.folder, args.algo, env_name, args.load_best, checkpoint, args.load_last_checkpoint
-        )
-    except (AssertionError, ValueError) as exc:
-        hint = " (--exp-id 0 takes the latest run; pass --exp-id N for another)" if args.exp_id == 0 else ""
-        raise CLIError(f"{exc}{hint}") from None
-    params_dir = os.path.join(run_dir, env_name)
-    hyperparams, stats_path = get_saved_hyperparams(params_dir, norm_reward=args.norm_reward, test_mode=True)
-    env_kwargs = {**_test_env_kwargs(hyperparams, params_dir), **cli_env_kwargs}
-    info_keywords = _info_keywords(hyperparams, os.path.join(params_dir, "config.yml"))
-    atari_like = ExperimentManager.is_atari(env_name.gym_id) or ExperimentManager.is_minigrid(env_name.gym_id)
-    deterministic = not (args.stochastic or (atari_like and not args.deterministic))
-    return _TrainedRun(
-        algorithm, env_name.gym_id, name_prefix, model_path, run_dir, hyperparams, stats_path, env_kwargs,
-        cli_env_kwargs, info_keywords, deterministic,
-    )  # fmt: skip
-
-
-def _test_env(run: _TrainedRun, args: argparse.Namespace, should_render: bool = False, **env_kwargs: Any) -> Any:
-    """
-    The run's test VecEnv: ``rl_zoo3.create_test_env`` with the saved config (wrappers, frame stacking,
-    ``VecNormalize`` statistics), after ``--num-threads`` and ``--seed`` are applied.
-
-    :param run: the run
-    :param args: the parsed flags of :func:`_run_parser`
-    :param should_render: rl-zoo3's ``should_render`` (``render_mode="human"`` unless ``env_kwargs`` names one)
-    :param env_kwargs: env kwargs on top of the run's
-    :return: the VecEnv (its episodes are not logged: ``log_dir=None``)
-    """
-    import torch as th
-    from rl_zoo3 import create_test_env
-    from stable_baselines3.common.utils import set_random_seed
-
-    if args.num_threads > 0:
-        th.set_num_threads(args.num_threads)
-    set_random_seed(args.seed)
-    return create_test_env(
-        run.gym_id,
-        n_envs=args.n_envs,
-        stats_path=run.stats_path,
-        seed=args.seed,
-        log_dir=None,
-        should_render=should_render,
-        hyperparams=run.hyperparams,
-        env_kwargs={**run.env_kwargs, **env_kwargs},
-    )
-
 
 # --- enjoy ----------------------------------------------------------------------------------------------------------
 def _enjoy_parser() -> argparse.ArgumentParser:
-    parser = _run_parser(
+    parser = run_parser(
         f"{PROG} enjoy",
         "Play a trained run's test episodes; each finished one is logged (Monitor format) to <run>/tests/<name>/ for report.",
     )
@@ -481,14 +166,16 @@ def enjoy(argv: Sequence[str] | None = None) -> str:
     for flag, value in (("--episodes", args.episodes), ("-n", args.n_timesteps)):
         if value is not None and value < 1:
             raise CLIError(f"{flag} must be >= 1, got {value}")
-    run = _find_run(args)
+    run = find_run(args)
     info_keywords = run.info_keywords
-    log_dir = args.reward_log or os.path.join(run.run_dir, "tests", args.test_name or _test_name(args.env, run.cli_env_kwargs))
-    env = _test_env(run, args, should_render=args.render)
+    log_dir = args.reward_log or os.path.join(
+        run.run_dir, "tests", args.test_name or episode_log_name(args.env, run.cli_env_kwargs)
+    )
+    env = make_test_env(run, args, should_render=args.render)
     header: dict[str, float | str] = {"t_start": time.time(), "env_id": run.gym_id}
     writers: list[Any] = []
     try:
-        model = _load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
+        model = load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
         writers = [ResultsWriter(os.path.join(log_dir, str(i)), header, tuple(info_keywords)) for i in range(args.n_envs)]
         if args.verbose:
             print(f"Loaded {run.model_path}")
@@ -519,7 +206,7 @@ def enjoy(argv: Sequence[str] | None = None) -> str:
 
 # --- record-video ---------------------------------------------------------------------------------------------------
 def _record_video_parser() -> argparse.ArgumentParser:
-    parser = _run_parser(
+    parser = run_parser(
         f"{PROG} record-video",
         "Record an mp4 of a trained run playing N steps (rl-zoo3's record_video: SB3's VecVideoRecorder), optionally "
         "with a PNG strip of frames spread over it.",
@@ -557,11 +244,11 @@ def record_video(argv: Sequence[str] | None = None) -> str:
             raise CLIError(f"{flag} must be >= 1, got {value}")
     if args.frame_strip is not None and not args.frame_strip.lower().endswith(".png"):
         raise CLIError(f"--frame-strip {args.frame_strip}: expected a file name ending in .png")
-    run = _find_run(args)
+    run = find_run(args)
     video_folder = args.output_folder or os.path.join(run.run_dir, "videos")
-    env = _test_env(run, args, render_mode="rgb_array")
+    env = make_test_env(run, args, render_mode="rgb_array")
     try:
-        model = _load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
+        model = load_for_test(run.algorithm, run.model_path, env, run.hyperparams, args.device, args.seed)
     except BaseException:
         env.close()
         raise

@@ -411,7 +411,7 @@ def test_doom_pretrain_beats_random_and_demo_beats_plain(tmp_path):
     record_demonstrations(env, DoomNavigateExpert(seed=0), 30, tmp_path, "DoomNavigateDense-v0", seed=0)
     demos = load_demonstrations(tmp_path, "DoomNavigateDense-v0", env=env)
     assert demos.n_episodes == 30 and demos.action_dim == 10
-    kwargs = dict(n_steps=512, batch_size=64, n_epochs=4, seed=0)
+    kwargs = dict(n_steps=512, batch_size=64, n_epochs=4, seed=0, policy_kwargs=dict(preset="thesis"))  # thesis 4.3
     model = BPPO("MultiInputPolicy", env, **kwargs)
     model.set_logger(memory_logger()[0])
     model.pretrain(demos, gradient_steps=1000, learning_rate=1e-3, seed=0)

@@ -33,6 +33,10 @@ sb3_branching/DoomAttack-v0:
   <<: *doom
   monitor_kwargs: "dict()"
 
+# the sparse Treechop analogue (+1 per log after a run of hits on the tree; is_success: every log felled)
+sb3_branching/DoomChop-v0:
+  <<: *doom
+
 sb3_branching/MineRLNavigateDense-v0: &minerl
   # --vec-env ray: one Minecraft (a ~2 GB JVM) per actor and CPU; a game that hangs for 2 minutes is replaced
   ray_vec_env_kwargs: {envs_per_actor: 1, step_timeout: 120, reset_timeout: 600, actor_options: {num_cpus: 1, memory: 4294967296}}

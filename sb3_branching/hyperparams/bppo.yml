@@ -66,6 +66,11 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
   <<: *doom-navigate
   policy_kwargs: "dict(preset='thesis', fixed_std=0.1)"
 
+# ablation (issue 13's default): SB3's MultiInputPolicy-sized network instead of the thesis network
+"sb3_branching/DoomNavigateDense-v0:default-network":
+  <<: *doom-navigate
+  policy_kwargs: "dict(preset='sb3')"
+
 # demonstrations: benchmarks/experiments.py records them with the scripted DoomNavigateExpert
 # (or examples/record_demonstrations.py); pass the folder with --demos DIR
 "sb3_branching/DoomNavigateDense-v0:demo":
@@ -124,7 +129,7 @@ sb3_branching/DoomChop-v0: &doom-chop
 
 "sb3_branching/DoomChop-v0:demo":
   <<: *doom-chop
-  callback:
+  callback: &doom-chop-demo
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
         env_name: DoomChop-v0
@@ -132,6 +137,16 @@ sb3_branching/DoomChop-v0: &doom-chop
         batch_size: 64
         every_episodes: 8
         gradient_steps: 50
+
+"sb3_branching/DoomChop-v0:reduced": &doom-chop-reduced
+  <<: *doom-chop
+  env_wrapper:
+    - sb3_branching.envs.minerl.ReduceActionDims
+    - sb3_branching.HybridActionWrapper
+
+"sb3_branching/DoomChop-v0:demo-reduced":
+  <<: *doom-chop-reduced
+  callback: *doom-chop-demo
 
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
 sb3_branching/MineRLNavigateDense-v0: &minerl

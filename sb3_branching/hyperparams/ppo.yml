@@ -64,9 +64,17 @@ sb3_branching/DoomAttack-v0: &doom-attack
   <<: *doom
   monitor_kwargs: "dict()"
 
-sb3_branching/DoomChop-v0:
+sb3_branching/DoomChop-v0: &doom-chop
   <<: *doom-attack
   monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+"sb3_branching/DoomChop-v0:relaxed":
+  <<: *doom-chop
+  policy: MultiInputPolicy
+  policy_kwargs: "dict()"  # SB3's own MultiInputPolicy and network (no preset)
+  env_wrapper:
+    - sb3_branching.HybridActionWrapper
+    - sb3_branching.ContinuousRelaxation
 
 "sb3_branching/DoomAttack-v0:relaxed":
   <<: *doom-attack

@@ -1,5 +1,5 @@
 """
-Reading SB3 ``Monitor`` logs (``*.monitor.csv``) for reports, strictly.
+Reading SB3 ``Monitor`` logs (``*.monitor.csv``, and their gzip-compressed ``*.monitor.csv.gz``) for reports, strictly.
 
 The merge is the one of :func:`stable_baselines3.common.monitor.load_results` (each file's times shifted by its
 header's ``t_start``, episodes sorted by finishing time, times counted from the earliest ``t_start``), with what a
@@ -11,17 +11,22 @@ report over many runs needs on top:
   pandas without the file name;
 * a last line without its newline, or with fields missing, is an episode the ``Monitor`` was writing when its
   process died: it is never counted (dropped with a warning naming the file, in both modes);
-* ``timesteps``: cumulative env steps over all envs of the run, in that order.
+* ``timesteps``: cumulative env steps over all envs of the run, in that order;
+* a ``*.monitor.csv.gz`` (a finished run's log, compressed for committing) is read as the log it holds; next to its
+  uncompressed twin (an unpacked copy) only the twin is read.
 """
 
 from __future__ import annotations
 
 import csv
+import glob
+import gzip
 import io
 import json
 import os
 import warnings
 from typing import TYPE_CHECKING
+from zlib import error as zlib_error
 
 from stable_baselines3.common.monitor import LoadMonitorResultsError, Monitor, get_monitor_files
 
@@ -32,6 +37,8 @@ __all__ = ["ON_ERROR", "MonitorFileError", "load_episodes", "monitor_files", "re
 
 #: what the readers do with an unreadable file
 ON_ERROR = ("skip", "raise")
+#: what a gzip-compressed Monitor log's name ends with
+GZ_EXT = Monitor.EXT + ".gz"
 #: columns every Monitor log has (episode reward, length, finishing time in seconds after ``t_start``)
 REQUIRED_COLUMNS = ("r", "l", "t")
 
@@ -105,7 +112,7 @@ def read_monitor_file(path: str) -> tuple[pd.DataFrame, float]:
     """
     One ``Monitor`` log, checked row by row.
 
-    :param path: a ``*.monitor.csv`` file
+    :param path: a ``*.monitor.csv`` file, or a gzip-compressed ``*.monitor.csv.gz``
     :return: its complete episodes (``t`` as written: seconds after ``t_start``) and the header's ``t_start``
     :raises MonitorFileError: naming the file and what is wrong with it (see the module docstring)
     """
@@ -114,6 +121,11 @@ def read_monitor_file(path: str) -> tuple[pd.DataFrame, float]:
     try:
         with open(path, "rb") as fh:
             raw = fh.read()
+        if path.endswith(".gz"):
+            try:
+                raw = gzip.decompress(raw)
+            except (OSError, EOFError, zlib_error) as exc:
+                raise MonitorFileError(path, f"not a complete gzip file ({exc})") from None
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MonitorFileError(path, f"not UTF-8 text (byte {exc.start})") from None
@@ -127,15 +139,19 @@ def read_monitor_file(path: str) -> tuple[pd.DataFrame, float]:
 
 def monitor_files(path: str, recursive: bool = False) -> list[str]:
     """
-    :param path: a folder, or one ``*.monitor.csv`` file
+    :param path: a folder, or one ``*.monitor.csv`` (or ``*.monitor.csv.gz``) file
     :param recursive: also look in sub-folders
-    :return: the ``Monitor`` logs (:func:`stable_baselines3.common.monitor.get_monitor_files`), sorted
+    :return: the ``Monitor`` logs (:func:`stable_baselines3.common.monitor.get_monitor_files`) and the compressed ones
+        without an uncompressed twin, sorted
     """
     if os.path.isfile(path):
         return [path]
     if not recursive:
-        return sorted(get_monitor_files(path))
-    return sorted(os.path.join(d, f) for d, _, names in os.walk(path) for f in names if f.endswith(Monitor.EXT))
+        files = get_monitor_files(path) + glob.glob(os.path.join(path, "*" + GZ_EXT))
+    else:
+        files = [os.path.join(d, f) for d, _, names in os.walk(path) for f in names if f.endswith((Monitor.EXT, GZ_EXT))]
+    plain = {f for f in files if f.endswith(Monitor.EXT)}
+    return sorted(f for f in files if not (f.endswith(".gz") and f[: -len(".gz")] in plain))
 
 
 def load_episodes(path: str, recursive: bool = False, on_error: str = "skip") -> pd.DataFrame:
@@ -143,7 +159,7 @@ def load_episodes(path: str, recursive: bool = False, on_error: str = "skip") ->
     The episodes of the ``Monitor`` logs of one run (several envs merged in the order they finished, as
     :func:`stable_baselines3.common.monitor.load_results` merges them: by ``t`` + the file's ``t_start``).
 
-    :param path: a folder holding ``*.monitor.csv`` files, or one such file
+    :param path: a folder holding ``*.monitor.csv`` (or ``*.monitor.csv.gz``) files, or one such file
     :param recursive: also read monitor files in sub-folders
     :param on_error: an unreadable file: ``"skip"`` it with a warning naming it, or ``"raise"``
         :class:`MonitorFileError`. A truncated last line is dropped (with a warning) either way.

@@ -185,6 +185,10 @@ class DoomHybridEnv(gym.Env):
         self._watchdog = EngineWatchdog(self._tmpdir)  # before init: an owner killed during init is covered too
         try:
             self._configure_game(game, vzd, resolution, wad_path, os.path.join(self._tmpdir, "_vizdoom.ini"))
+            # The engine creates ./_vizdoom/ (in the working directory) at start unless it is there, and dies when
+            # another process created it in between (two runs started together: "Failed to create ./_vizdoom/
+            # directory: File exists"). Creating it first, race-free, takes that step away.
+            os.makedirs("_vizdoom", exist_ok=True)
             game.init()
         except BaseException:
             try:
