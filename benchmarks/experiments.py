@@ -407,7 +407,8 @@ def report(root: str, out: str) -> None:
 
 
 def wall_times(root: str) -> str:
-    """Markdown table of the wall time of each (section, task, model) over seeds, from ``jobs.csv``."""
+    """Markdown table of the wall time of each (section, task, model) over seeds, from ``jobs.csv`` (the last row of
+    each finished run: ``runs/<section>/<job>.done``)."""
     import pandas as pd
 
     path = os.path.join(root, "jobs.csv")
@@ -415,6 +416,8 @@ def wall_times(root: str) -> str:
         return "(no jobs.csv)"
     df = pd.read_csv(path, names=["section", "job", "algo", "variant", "seed", "steps", "rc", "wall_s"])
     df = df[df["rc"] == 0].drop_duplicates("job", keep="last")
+    # only runs that are there and finished (a row of a run whose folder was lost or restarted is not counted)
+    df = df[[os.path.exists(os.path.join(root, "runs", s, f"{j}.done")) for s, j in zip(df["section"], df["job"])]]
     df["run"] = df["job"].str.replace(r"-seed\d+$", "", regex=True)
     table = df.groupby(["section", "run"]).agg(
         seeds=("seed", "count"), steps=("steps", "first"), mean_s=("wall_s", "mean"), total_s=("wall_s", "sum")
