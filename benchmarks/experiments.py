@@ -452,13 +452,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         job_list = [j for j in job_list if args.only in j.name]
     if args.step == "list":
         for job in job_list:
-            found = None if os.path.exists(_done_marker(job, args.root)) else job.checkpoint(args.root)
-            status = "done" if found is None and job.remaining(args.root) == 0 else "new"
-            cmd = job.command(args.root)
+            left = job.remaining(args.root)
+            found = None if left == 0 else job.checkpoint(args.root)
+            status, cmd = ("done" if left == 0 else "new"), job.command(args.root)
             if found is not None:
                 status = f"resume at {found[1]['num_timesteps']:,}"
                 cmd = [sys.executable, "-m", "sb3_branching", "train", "--resume", found[0]]
-            print(f"{job.section:8s} {job.name:32s} {status:18s} {job.remaining(args.root):>9,d} to go  {' '.join(cmd)}")
+            print(f"{job.section:8s} {job.name:32s} {status:18s} {left:>9,d} to go  {' '.join(cmd)}")
         print(estimate(job_list, args.root, args.workers))
         return 0
     failed = 0

@@ -45,6 +45,7 @@ from sb3_branching.common.checkpoints import (
     STATE_FILE,
     CheckpointError,
     TrainingCheckpoints,
+    check_monitor_logs,
     cut_monitor_logs,
     read_checkpoint,
     remove_checkpoints,
@@ -263,25 +264,23 @@ def prepare_resume(run_dir: str, state: dict[str, Any]) -> dict[str, Any]:
     :raises CLIError: for Monitor logs that do not match the checkpoint (missing or shorter); nothing is changed then
     """
     segment = int(state.get("segment", 0))
-    sizes: dict[str, int] = {}
+    sizes: dict[str, int] = {}  # the logs after the renames
+    present: dict[str, int] = {}  # the same logs under the names they have now
     renames: list[tuple[str, str, int]] = []
     for name, size in state.get("monitor_bytes", {}).items():
         rotated = _rotated_name(name, segment)
-        if rotated is not None:
-            current = os.path.join(run_dir, name)
-            if os.path.isfile(current):  # (else an earlier attempt renamed it already)
-                if os.path.getsize(current) < size:
-                    raise CLIError(f"--resume {run_dir}: {current} is shorter than at the checkpoint ({size} bytes)")
-                renames.append((current, os.path.join(run_dir, rotated), size))
-            elif not os.path.isfile(os.path.join(run_dir, rotated)):
-                raise CLIError(f"--resume {run_dir}: {current}: Monitor log of the checkpoint is missing")
-            name = rotated
-        sizes[name] = size
-    for name, size in sizes.items():
-        path = os.path.join(run_dir, name)
-        if not any(target == path for _, target, _ in renames) and (not os.path.isfile(path) or os.path.getsize(path) < size):
-            what = "is missing" if not os.path.isfile(path) else f"is shorter than at the checkpoint ({size} bytes)"
-            raise CLIError(f"--resume {run_dir}: {path}: Monitor log of the checkpoint {what}")
+        if rotated is not None and os.path.isfile(os.path.join(run_dir, name)):
+            renames.append((os.path.join(run_dir, name), os.path.join(run_dir, rotated), size))
+            present[name] = size
+        elif rotated is not None and os.path.isfile(os.path.join(run_dir, rotated)):
+            present[rotated] = size  # renamed already by an earlier attempt
+        else:
+            present[name] = size  # a log of an earlier segment (or one that is missing: named as the checkpoint has it)
+        sizes[rotated or name] = size
+    try:
+        check_monitor_logs(run_dir, present)
+    except CheckpointError as exc:
+        raise CLIError(f"--resume {run_dir}: {exc}") from None
     for current, target, size in renames:
         with open(current, "r+b") as fh:
             fh.truncate(size)

@@ -43,6 +43,7 @@ __all__ = [
     "STATE_FILE",
     "CheckpointError",
     "TrainingCheckpoints",
+    "check_monitor_logs",
     "compress_monitor_logs",
     "cut_monitor_logs",
     "monitor_sizes",
@@ -110,6 +111,22 @@ def monitor_sizes(folder: str, sync: bool = True) -> dict[str, int]:
     return sizes
 
 
+def check_monitor_logs(folder: str, sizes: dict[str, int]) -> None:
+    """
+    :param folder: the run folder
+    :param sizes: file name -> size in bytes at the checkpoint
+    :raises CheckpointError: for a listed log that is missing or shorter than its size
+    """
+    for name, size in sizes.items():
+        path = os.path.join(folder, name)
+        if not os.path.isfile(path):
+            raise CheckpointError(f"{path}: Monitor log of the checkpoint is missing; the run cannot be resumed")
+        if os.path.getsize(path) < size:
+            raise CheckpointError(
+                f"{path}: Monitor log is shorter ({os.path.getsize(path)} bytes) than at the checkpoint ({size} bytes)"
+            )
+
+
 def cut_monitor_logs(folder: str, sizes: dict[str, int]) -> list[str]:
     """
     Cut the Monitor logs of ``folder`` back to ``sizes`` (a checkpoint's ``monitor_bytes``): each listed log is
@@ -120,14 +137,7 @@ def cut_monitor_logs(folder: str, sizes: dict[str, int]) -> list[str]:
     :return: the paths removed
     :raises CheckpointError: for a listed log that is missing or shorter than its size (nothing is changed then)
     """
-    for name, size in sizes.items():
-        path = os.path.join(folder, name)
-        if not os.path.isfile(path):
-            raise CheckpointError(f"{path}: Monitor log of the checkpoint is missing; the run cannot be resumed")
-        if os.path.getsize(path) < size:
-            raise CheckpointError(
-                f"{path}: Monitor log is shorter ({os.path.getsize(path)} bytes) than at the checkpoint ({size} bytes)"
-            )
+    check_monitor_logs(folder, sizes)
     removed = []
     for path in sorted(glob.glob(os.path.join(folder, "*" + MONITOR_SUFFIX))):
         name = os.path.basename(path)
