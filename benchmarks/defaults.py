@@ -57,6 +57,13 @@ NAV = "sb3_branching/DoomNavigateDense-v0"
 TOY = "sb3_branching/HybridTarget-v0"
 TOY_PIXELS = "sb3_branching/HybridTargetPixels-v0"
 ROOT = "benchmarks/results/defaults"
+#: policy_kwargs of the "heads" candidate (JSON: the activation by its import path, see :func:`_policy_kwargs`)
+SB3_EXTRACTOR_THESIS_HEADS = {
+    "preset": "sb3",
+    "net_arch": {"pi": [], "vf": [128]},
+    "activation_fn": "torch.nn.ReLU",
+    "branch_net_arch": [128],
+}
 #: (job model name, algo, hyperparameter entry's env id, env id, policy_kwargs over the entry's, report name)
 MODELS = {
     "network": [
@@ -64,6 +71,11 @@ MODELS = {
         ("ppo-thesis", "ppo", NAV, NAV, {"preset": "thesis"}, "PPO + BranchingPolicy (preset=thesis)"),
         ("bppo-default", "bppo", NAV, NAV, {"preset": "sb3"}, "BPPO (default network)"),
         ("bppo-thesis", "bppo", NAV, NAV, {"preset": "thesis"}, "BPPO (preset=thesis)"),
+    ],
+    # a candidate default of SB3's cost: SB3's extractor (NatureCNN -> 256) with the thesis' heads (ReLU, a hidden
+    # layer of 128 per branch and for the value, no shared MLP), which cost ~0.4M multiply-adds against the CNN's 3.4M
+    "heads": [
+        ("ppo-sb3-heads", "ppo", NAV, NAV, SB3_EXTRACTOR_THESIS_HEADS, "PPO + BranchingPolicy (SB3 extractor, thesis heads)"),
     ],
     "precision": [
         ("bppo-thesis-bf16", "bppo", NAV, NAV, {"preset": "thesis", "precision": "bf16"}, "BPPO (preset=thesis, bf16)"),
@@ -76,10 +88,11 @@ COMPARISONS = {
     "nav-network": ["ppo-default", "ppo-thesis", "bppo-default", "bppo-thesis"],
     "nav-precision": ["bppo-thesis", "bppo-thesis-bf16"],
     "toy-precision": ["toy-bppo-fp32", "toy-bppo-bf16"],
+    "nav-heads": ["ppo-default", "ppo-thesis", "ppo-sb3-heads"],
 }
 #: env steps/s of one job on an idle core of the 2-core build machine (for the estimate; thesis network, 8 envs)
 RATES = {"ppo-default": 260.0, "bppo-default": 230.0, "ppo-thesis": 120.0, "bppo-thesis": 115.0}
-RATES.update({"bppo-thesis-bf16": 140.0, "toy-bppo-fp32": 300.0, "toy-bppo-bf16": 280.0})
+RATES.update({"bppo-thesis-bf16": 140.0, "toy-bppo-fp32": 300.0, "toy-bppo-bf16": 280.0, "ppo-sb3-heads": 250.0})
 
 
 @dataclass
@@ -126,13 +139,22 @@ def _hyperparams(job: Job) -> tuple[dict[str, Any], dict[str, Any]]:
     zoo_keys = {k: entry.pop(k) for k in list(entry) if k in zoo.ZOO_KEYS}
     given = entry.get("policy_kwargs", {})
     policy_kwargs = zoo.parse_literal(given) if isinstance(given, str) else dict(given)
-    entry["policy_kwargs"] = {**policy_kwargs, **job.policy_kwargs}
+    entry["policy_kwargs"] = {**policy_kwargs, **_policy_kwargs(job.policy_kwargs)}
     if job.env_id == TOY_PIXELS:
         entry["policy"] = "MultiInputPolicy"  # the toy entry's MlpPolicy on the Dict observations of its pixel twin
     if "." in str(entry.get("policy", "")):  # a class path (ppo.yml: sb3_branching.BranchingPolicy)
         module, name = entry["policy"].rsplit(".", 1)
         entry["policy"] = getattr(importlib.import_module(module), name)
     return entry, zoo_keys
+
+
+def _policy_kwargs(given: dict[str, Any]) -> dict[str, Any]:
+    """The job's policy_kwargs with ``activation_fn`` given by its import path (``"torch.nn.ReLU"``) resolved."""
+    out = dict(given)
+    if isinstance(out.get("activation_fn"), str):
+        module, name = out["activation_fn"].rsplit(".", 1)
+        out["activation_fn"] = getattr(importlib.import_module(module), name)
+    return out
 
 
 def _make_env(job: Job, zoo_keys: dict[str, Any], segment: int) -> Any:

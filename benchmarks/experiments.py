@@ -8,7 +8,7 @@ Steps (each resumable)::
     python benchmarks/experiments.py list                # every job, what is done, the time estimate
     python benchmarks/experiments.py record              # expert demonstrations, recorded once (fixed seeds)
     python benchmarks/experiments.py train --workers 2   # every training job (see JOBS), 2 at a time
-    python benchmarks/experiments.py test                # navigation *_DEMO agents, dense and sparse DoomNavigate-v0
+    python benchmarks/experiments.py test                # navigation agents, dense and sparse DoomNavigate-v0 (left over)
     python benchmarks/experiments.py report              # tables + plots (sb3_branching.report), thesis names
     python benchmarks/experiments.py all --workers 2     # record, train, test, report in a row
 
@@ -27,8 +27,11 @@ from its last checkpoint with ``python -m sb3_branching train --resume RUN_DIR``
 same run folder, Monitor logs cut back to the checkpoint, step count and schedules continued, no second
 pretraining); one that died before its first checkpoint starts again. When a job finishes, its Monitor logs are
 gzip-compressed (``*.monitor.csv.gz``, which the report reads), so that the run folders can be committed, and its
-training wall time (all segments) goes to ``<root>/jobs.csv``. ``list`` and ``train`` print the estimated time of
-what is left from measured env steps/s (:data:`RATES`, replaced by the rates of this root's finished jobs).
+training wall time (all segments) goes to ``<root>/jobs.csv``; a navigation run of the four thesis models is then
+tested on the dense and the sparse task (thesis Figure 4.9) at once, while its model zip is there (zips are not
+committed, so a checkout holds only the models trained in it; ``test`` runs the tests a stopped driver left over).
+``list`` and ``train`` print the estimated time of what is left from measured env steps/s (:data:`RATES`, replaced
+by the rates of this root's finished jobs).
 """
 
 from __future__ import annotations
@@ -55,6 +58,11 @@ TASKS = {"nav": NAV, "attack": ATTACK, "chop": CHOP}
 DEFAULT_TASKS = ["nav", "chop"]
 DEFAULT_STEPS = 250_000
 DEFAULT_CHECKPOINT_EVERY = 25_000
+#: replicate ``k`` (job name ``...-seed<k>``) trains with ``--seed SEED_STRIDE * k``: rl-zoo3 seeds env ``i`` of a run
+#: with ``seed + i``, so seeds 0, 1, 2 with 8 envs would share 7 of their 8 env streams, and on Doom navigation the
+#: env stream (where the goal is) sets most of an episode's return (measured on two 250k BPPO runs with seeds 0 and 1:
+#: the per-env mean returns agreed within 1-6 where the env seeds matched), so the seeds would not be independent
+SEED_STRIDE = 1000
 #: (model name, algo, variant or None, uses demonstrations)
 MAIN_MODELS = [
     ("bppo", "bppo", None, False),
@@ -112,13 +120,18 @@ class Job:
     def env_id(self) -> str:
         return TASKS[self.task]
 
+    @property
+    def train_seed(self) -> int:
+        """The ``--seed`` of the run (:data:`SEED_STRIDE`: replicates with disjoint env seeds)."""
+        return SEED_STRIDE * self.seed
+
     def folder(self, root: str) -> str:
         return os.path.join(root, "runs", self.section, self.name)
 
     def command(self, root: str) -> list[str]:
         """The command that starts the job."""
         cmd = [sys.executable, "-m", "sb3_branching", "train", "--algo", self.algo, "--env", self.env_id]
-        cmd += ["-n", str(self.steps), "--seed", str(self.seed), "--num-threads", "1", "-f", self.folder(root)]
+        cmd += ["-n", str(self.steps), "--seed", str(self.train_seed), "--num-threads", "1", "-f", self.folder(root)]
         cmd += ["--eval-freq", "-1", "--save-freq", "-1", "--checkpoint-every", str(self.checkpoint_every)]
         if self.variant:
             cmd += ["--variant", self.variant]
@@ -265,11 +278,13 @@ def estimate(job_list: list[Job], root: str, workers: int) -> str:
     )
 
 
-def run_job(job: Job, root: str) -> tuple[Job, int, float]:
+def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, float]:
     """
     Run one job: skipped when its ``.done`` marker exists, resumed from its checkpoint when it has one, else started
     (again: a start that died before its first checkpoint is removed first). A job that finished has its Monitor
-    logs compressed and its ``.done`` marker written. Returns (job, exit code, training wall seconds of all segments).
+    logs compressed and its ``.done`` marker written, and, when :func:`tested`, is tested ``test_episodes`` episodes
+    (:func:`test_commands`; while its model is still there). Returns (job, exit code, training wall seconds of all
+    segments).
     """
     from sb3_branching.common.checkpoints import compress_monitor_logs
 
@@ -304,16 +319,21 @@ def run_job(job: Job, root: str) -> tuple[Job, int, float]:
                 fh.write(f"{wall:.1f}\n")
     with open(os.path.join(root, "jobs.csv"), "a", newline="") as fh:
         csv.writer(fh).writerow([job.section, job.name, job.algo, job.variant or "", job.seed, job.steps, rc, f"{wall:.1f}"])
+    if rc == 0 and test_episodes > 0 and tested(job):
+        for cmd in test_commands(job.folder(root), job.algo, test_episodes):
+            if play(cmd) != 0:
+                print(f"{job.name}: test failed (see {job.folder(root)}.log); 'test' tries again", flush=True)
     return job, rc, wall
 
 
-def train(root: str, job_list: list[Job], workers: int) -> int:
-    """Run the unfinished jobs, ``workers`` at a time; returns the number of failed jobs."""
+def train(root: str, job_list: list[Job], workers: int, test_episodes: int = 0) -> int:
+    """Run the unfinished jobs, ``workers`` at a time (each tested as :func:`run_job` says); returns the number of
+    failed jobs."""
     failed = 0
     todo = [j for j in job_list if not os.path.exists(_done_marker(j, root))]
     print(estimate(job_list, root, workers), flush=True)
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        for future in as_completed([pool.submit(run_job, j, root) for j in todo]):
+        for future in as_completed([pool.submit(run_job, j, root, test_episodes) for j in todo]):
             job, rc, wall = future.result()
             status = "ok" if rc == 0 else f"FAILED (rc {rc}, see {job.folder(root)}.log)"
             print(f"{time.strftime('%H:%M:%S')} {job.section}/{job.name}: {status}, {wall:.0f} s", flush=True)
@@ -322,41 +342,79 @@ def train(root: str, job_list: list[Job], workers: int) -> int:
 
 
 def _logged_episodes(folders: list[str]) -> int:
-    """Finished episodes in the Monitor logs of these folders (an incomplete last line is no episode)."""
+    """Finished episodes in the Monitor logs of these folders (an incomplete last line is no episode; a folder without
+    logs, e.g. of a test killed before its first episode, has none)."""
+    from sb3_branching.common.checkpoints import MONITOR_SUFFIX
     from sb3_branching.report import load_episodes
 
-    return sum(len(load_episodes(folder)) for folder in folders)
+    return sum(len(load_episodes(folder)) for folder in folders if glob.glob(os.path.join(folder, f"*{MONITOR_SUFFIX}*")))
 
 
 # --- test on the sparse task ----------------------------------------------------------------------------------------
-def test(root: str, episodes: int, workers: int) -> None:
+#: the models whose navigation runs are tested on the sparse task (thesis Figure 4.9 shows the four thesis models)
+TESTED_MODELS = ("bppo", "bppo-demo", "bdq", "bdq-demo")
+
+
+def tested(job: Job) -> bool:
+    """Whether the job is a navigation run of :data:`TESTED_MODELS` (tested when it finishes)."""
+    return job.section == "main" and job.task == "nav" and job.model in TESTED_MODELS
+
+
+def test_commands(run_dir: str, algo: str, episodes: int) -> list[list[str]]:
     """
-    The navigation-trained BPPO_DEMO and BDQ_DEMO agents (thesis Figure 4.9), ``episodes`` episodes each on the
-    training task (dense) and on the sparse ``DoomNavigate-v0`` (the same map and goal, +100 on reaching it only).
+    The ``enjoy`` commands that test one finished navigation run ``episodes`` deterministic episodes on the training
+    task (dense) and on the sparse ``DoomNavigate-v0`` (the same map and goal, +100 on reaching it only), leaving out
+    the tests already logged.
     """
     commands = []
-    for run_dir in sorted(glob.glob(os.path.join(root, "runs", "main", "nav-b*-demo-seed*"))):
-        if not os.path.exists(run_dir + ".done"):
+    for name, kwargs in ((NAV.split("/")[-1], []), (SPARSE.split("/")[-1], ["--env-kwargs", "dense:False"])):
+        if _logged_episodes(glob.glob(os.path.join(run_dir, algo, "*", "tests", name))) >= episodes:
             continue
-        algo = "bppo" if "-bppo-" in run_dir else "bdq"
-        for name, kwargs in ((NAV.split("/")[-1], []), (SPARSE.split("/")[-1], ["--env-kwargs", "dense:False"])):
-            if _logged_episodes(glob.glob(os.path.join(run_dir, algo, "*", "tests", name))) >= episodes:
-                continue
-            cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
-            cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name, "--seed", "10000", "--num-threads", "1"]
-            commands.append(cmd + ["--deterministic", "--verbose", "0"])
+        cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
+        cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name, "--seed", "10000", "--num-threads", "1"]
+        commands.append(cmd + ["--deterministic", "--verbose", "0"])
+    return commands
 
-    def play(cmd: list[str]) -> None:
-        from sb3_branching.common.checkpoints import compress_monitor_logs
 
-        print(" ".join(cmd), flush=True)
-        subprocess.check_call(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), stdout=subprocess.DEVNULL)
-        run_dir, name = cmd[cmd.index("-f") + 1], cmd[cmd.index("--test-name") + 1]
+def play(cmd: list[str]) -> int:
+    """Run one test command (its console output to ``<job>.log``); a finished test's Monitor log is compressed, to be
+    committed with the run. Returns the exit code."""
+    from sb3_branching.common.checkpoints import compress_monitor_logs
+
+    run_dir, name = cmd[cmd.index("-f") + 1], cmd[cmd.index("--test-name") + 1]
+    print(" ".join(cmd), flush=True)
+    with open(os.path.normpath(run_dir) + ".log", "a") as log:
+        log.write(" ".join(cmd) + "\n")
+        log.flush()
+        rc = subprocess.call(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), stdout=log, stderr=subprocess.STDOUT)
+    if rc == 0:
         for folder in glob.glob(os.path.join(run_dir, "*", "*", "tests", name)):
-            compress_monitor_logs(folder)  # committed with the run
+            compress_monitor_logs(folder)
+    return rc
 
+
+def test(root: str, episodes: int, workers: int) -> int:
+    """
+    Test every finished navigation run of :data:`TESTED_MODELS` (thesis Figure 4.9) that is not tested yet: see
+    :func:`test_commands`. ``train`` does it as each of these runs finishes, because the model zips are not committed
+    (a run whose model is gone, e.g. trained in an earlier checkout, is reported and left out). Returns the number of
+    runs that could not be tested.
+    """
+    commands, untestable = [], 0
+    for job_dir in sorted(glob.glob(os.path.join(root, "runs", "main", "nav-*-seed*"))):
+        model = _model_of(os.path.basename(job_dir))
+        if model not in TESTED_MODELS or not os.path.exists(job_dir + ".done"):
+            continue
+        algo = next(a for m, a, _, _ in MAIN_MODELS if m == model)
+        todo = test_commands(job_dir, algo, episodes)
+        if todo and not glob.glob(os.path.join(job_dir, algo, "*", "*.zip")):
+            print(f"{job_dir}: not tested, its model zip is gone (not committed; only a retraining can test it)")
+            untestable += 1
+            continue
+        commands += todo
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(play, commands))
+        untestable += sum(rc != 0 for rc in pool.map(play, commands))
+    return untestable
 
 
 # --- report ---------------------------------------------------------------------------------------------------------
@@ -445,7 +503,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="training jobs at a time (one core each)")
     parser.add_argument("--only", default=None, help="only jobs whose name contains this")
     parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes per task")
-    parser.add_argument("--test-episodes", type=int, default=50)
+    parser.add_argument(
+        "--test-episodes", type=int, default=50, help="deterministic test episodes per navigation run and task (0: none)"
+    )
     args = parser.parse_args(argv)
     job_list = jobs(args.sections, args.seeds, args.steps, args.ablation_seeds, args.tasks, args.checkpoint_every)
     if args.only:
@@ -465,9 +525,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.step in ("record", "all"):
         record(args.root, args.demo_episodes, args.tasks)
     if args.step in ("train", "all"):
-        failed = train(args.root, job_list, args.workers)
+        failed = train(args.root, job_list, args.workers, args.test_episodes)
     if args.step in ("test", "all"):
-        test(args.root, args.test_episodes, args.workers)
+        failed += test(args.root, args.test_episodes, args.workers)
     if args.step in ("report", "all"):
         report(args.root, args.out)
     return 1 if failed else 0

@@ -272,13 +272,10 @@ def test_bdq_demo_beats_bdq_on_doom_navigation():
     pytest.importorskip("vizdoom")
     pytest.importorskip("av")
     import argparse
-    import importlib.util
-    import os
 
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "bdq_demonstrations.py")
-    spec = importlib.util.spec_from_file_location("bdq_demonstrations", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    from script_helpers import load_benchmark
+
+    bench = load_benchmark("bdq_demonstrations")
     args = argparse.Namespace(env=bench.ENV_ID, demo_episodes=20, expert_noise=0.0, pretrain_steps=1000, pretrain_lr=5e-4,
                               steps=10_000, buffer_size=50_000, learning_starts=500, learning_rate=2.5e-4, train_freq=8,
                               target_update=1000, exploration_fraction=0.5, initial_eps=0.01, final_eps=0.01,

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import glob
-import importlib.util
 import os
-import sys
 import warnings
 from collections import OrderedDict
 from pathlib import Path
@@ -14,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from script_helpers import load_benchmark
 from stable_baselines3.common.monitor import LoadMonitorResultsError, ResultsWriter, load_results
 
 from sb3_branching import report as rp
@@ -396,20 +395,9 @@ def test_cli_report_names_bad_files_and_strict_fails_with_the_path(logs, tmp_pat
 
 
 # --- benchmarks/experiments.py: the thesis' names ------------------------------------------------------------------
-def _experiments():
-    spec = importlib.util.spec_from_file_location("experiments", REPO / "benchmarks" / "experiments.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["experiments"] = module  # dataclasses look their module up
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        del sys.modules["experiments"]
-    return module
-
-
 def test_experiments_label_the_committed_runs_with_the_thesis_names() -> None:
     """Every run of benchmarks/results/*/runs.csv gets the thesis name it was published under."""
-    experiments = _experiments()
+    experiments = load_benchmark("experiments")
     for path in sorted(glob.glob(str(REPO / "benchmarks/results/*/runs.csv"))):
         stats = pd.read_csv(path)
         for _, row in stats.iterrows():
@@ -420,7 +408,7 @@ def test_experiments_label_the_committed_runs_with_the_thesis_names() -> None:
 
 
 def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
-    experiments = _experiments()
+    experiments = load_benchmark("experiments")
     root, rng = tmp_path / "experiments", np.random.default_rng(1)
     jobs = [("main", "nav-bppo"), ("main", "nav-bppo-demo"), ("main", "nav-ppo-relaxed"), ("reduced", "nav-bppo-reduced")]
     for section, job in jobs:

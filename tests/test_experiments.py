@@ -1,0 +1,114 @@
+"""
+The campaign driver ``benchmarks/experiments.py`` with real processes: a job killed by a signal resumes from its
+checkpoint, a finished navigation run is tested at once on the dense and the sparse task, and a run whose model is
+gone is reported as untestable.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from script_helpers import BENCHMARKS, load_benchmark
+
+from sb3_branching.report import load_episodes
+
+pytest.importorskip("vizdoom")
+STEPS, EVERY = 3072, 1024  # BPPO's Doom entry: rollouts of 8 envs x 128 steps
+JOB = ["--sections", "main", "--tasks", "nav", "--seeds", "0", "--only", "nav-bppo-seed", "--steps", str(STEPS)]
+
+
+def _driver(root: Path, step: str, *extra: str) -> list[str]:
+    return [sys.executable, str(BENCHMARKS / "experiments.py"), step, "--root", str(root), *JOB, *extra]
+
+
+def _wait_for_checkpoint(root: Path, proc: subprocess.Popen, timeout: float = 600.0) -> None:
+    """Until the job's first checkpoint is committed (``checkpoint.json``)."""
+    deadline = time.monotonic() + timeout
+    pattern = str(root / "runs" / "main" / "nav-bppo-seed0" / "bppo" / "*" / "checkpoint.json")
+    while not glob.glob(pattern):
+        assert proc.poll() is None, f"the driver ended (rc {proc.returncode}) before the first checkpoint"
+        assert time.monotonic() < deadline, "no checkpoint in time"
+        time.sleep(0.5)
+
+
+@pytest.mark.slow
+def test_a_killed_job_resumes_and_a_finished_navigation_run_is_tested(tmp_path) -> None:
+    root = tmp_path / "campaign"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    start = subprocess.Popen(
+        _driver(root, "train", "--checkpoint-every", str(EVERY), "--test-episodes", "2"),
+        env=env,
+        start_new_session=True,  # its own process group: the kill below takes the driver and its training child
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        _wait_for_checkpoint(root, start)
+        os.killpg(start.pid, signal.SIGKILL)  # as a lost machine: no handler runs
+    finally:
+        start.wait(timeout=60)
+    job_dir = root / "runs" / "main" / "nav-bppo-seed0"
+    assert not (root / "runs" / "main" / "nav-bppo-seed0.done").exists()
+    listing = subprocess.run(_driver(root, "list"), env=env, capture_output=True, text=True, check=True).stdout
+    assert "nav-bppo-seed0" in listing and "resume at " in listing and "--resume" in listing, listing
+
+    finish = subprocess.run(
+        _driver(root, "train", "--checkpoint-every", str(EVERY), "--test-episodes", "2"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert finish.returncode == 0, finish.stdout + finish.stderr
+    assert (root / "runs" / "main" / "nav-bppo-seed0.done").is_file()
+    (run,) = glob.glob(str(job_dir / "bppo" / "*"))
+    # resumed, not restarted: the first segment's logs are kept (<rank>.s0) beside the second's, all compressed, and
+    # no checkpoint is left
+    assert len(glob.glob(os.path.join(run, "*.s0.monitor.csv.gz"))) == 8, os.listdir(run)
+    assert os.path.isfile(os.path.join(run, "0.monitor.csv.gz")), os.listdir(run)
+    assert not glob.glob(os.path.join(run, "*.monitor.csv")) and not glob.glob(os.path.join(run, "checkpoint*"))
+    assert load_episodes(run)["l"].sum() <= STEPS  # no episode logged twice
+    rows = (root / "jobs.csv").read_text().splitlines()
+    assert len(rows) == 1 and rows[0].startswith("main,nav-bppo-seed0,bppo,,0,3072,0,"), rows
+    # tested on the dense training task and on the sparse one, 2 episodes each, logs compressed for the commit
+    for name in ("DoomNavigateDense-v0", "DoomNavigate-v0"):
+        tests = os.path.join(run, "tests", name)
+        assert glob.glob(os.path.join(tests, "*.monitor.csv.gz")), f"{tests} holds no compressed test log"
+        assert len(load_episodes(tests)) == 2
+
+    # a second 'test' has nothing left to do; with the model gone (a later checkout) an untested run is reported
+    experiments = load_benchmark("experiments")
+    assert experiments.test(str(root), episodes=2, workers=1) == 0
+    for path in glob.glob(os.path.join(run, "*.zip")):
+        os.remove(path)
+    assert experiments.test(str(root), episodes=2, workers=1) == 0  # tests already logged: the zip is not needed
+    for path in glob.glob(os.path.join(run, "tests", "DoomNavigate-v0", "*")):
+        os.remove(path)
+    assert experiments.test(str(root), episodes=2, workers=1) == 1
+
+
+def test_replicates_train_on_disjoint_env_seeds() -> None:
+    """rl-zoo3 seeds env i with seed + i: the replicates' env seed ranges (all n_envs of each entry) never overlap."""
+    import yaml
+
+    from sb3_branching.zoo import HYPERPARAMS_DIR
+
+    experiments = load_benchmark("experiments")
+    job_list = experiments.jobs(["main", "reduced", "ablation", "extra"], [0, 1, 2], 1000, [0, 1])
+    for model in {job.model for job in job_list}:
+        replicates = [job for job in job_list if job.model == model and job.task == "nav"]
+        cmds = [job.command("root") for job in replicates]
+        seeds = sorted(int(cmd[cmd.index("--seed") + 1]) for cmd in cmds)
+        assert seeds == [experiments.SEED_STRIDE * job.seed for job in sorted(replicates, key=lambda j: j.seed)]
+        with open(os.path.join(HYPERPARAMS_DIR, f"{replicates[0].algo}.yml")) as fh:
+            entries = yaml.safe_load(fh)
+        n_envs = max(entry.get("n_envs", 1) for entry in entries.values())
+        env_seeds = [set(range(seed, seed + n_envs)) for seed in seeds]
+        assert all(a.isdisjoint(b) for i, a in enumerate(env_seeds) for b in env_seeds[i + 1 :]), (model, seeds)
