@@ -7,6 +7,8 @@ Sections (``--sections``; 3 seeds each, ``--seeds``):
 * ``network``: DoomNavigateDense-v0, ``--steps`` env steps (default 150,000), stock PPO + BranchingPolicy
   (the ``sb3_branching/hyperparams/ppo.yml`` entry) and BPPO (``bppo.yml``), each with the default and the thesis
   network. The default must not learn worse per env step.
+* ``heads``: the same budget, stock PPO + BranchingPolicy with a candidate default of SB3's cost: SB3's extractor
+  with the thesis' heads (:data:`SB3_EXTRACTOR_THESIS_HEADS`), compared with the ``network`` section's PPO rows.
 * ``precision``: BPPO with the thesis network in bf16 on DoomNavigateDense-v0 (same budget; its float32 twin is the
   ``network`` section's ``bppo-thesis``), and BPPO fp32 / bf16 on the toy task with pixels
   (``HybridTargetPixels-v0``, the ``HybridTarget-v0`` entry, ``--toy-steps``, default 20,000).
