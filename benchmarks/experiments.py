@@ -28,8 +28,9 @@ same run folder, Monitor logs cut back to the checkpoint, step count and schedul
 pretraining); one that died before its first checkpoint starts again. When a job finishes, its Monitor logs are
 gzip-compressed (``*.monitor.csv.gz``, which the report reads), so that the run folders can be committed, and its
 training wall time (all segments) goes to ``<root>/jobs.csv``; a navigation run of the four thesis models is then
-tested on the dense and the sparse task (thesis Figure 4.9) at once, while its model zip is there (zips are not
-committed, so a checkout holds only the models trained in it; ``test`` runs the tests a stopped driver left over).
+tested on the dense and the sparse task (thesis Figure 4.9; deterministic and stochastic actions) at once, while its
+model zip is there (zips are not committed, so a checkout holds only the models trained in it; ``test`` runs the
+tests a stopped driver left over).
 ``list`` and ``train`` print the estimated time of what is left from measured env steps/s (:data:`RATES`, replaced
 by the rates of this root's finished jobs).
 """
@@ -362,17 +363,19 @@ def tested(job: Job) -> bool:
 
 def test_commands(run_dir: str, algo: str, episodes: int) -> list[list[str]]:
     """
-    The ``enjoy`` commands that test one finished navigation run ``episodes`` deterministic episodes on the training
-    task (dense) and on the sparse ``DoomNavigate-v0`` (the same map and goal, +100 on reaching it only), leaving out
-    the tests already logged.
+    The ``enjoy`` commands that test one finished navigation run ``episodes`` episodes on the training task (dense)
+    and on the sparse ``DoomNavigate-v0`` (the same map and goal, +100 on reaching it only), each with deterministic
+    actions (test name: the env's) and with actions sampled from the policy (``<env>-stochastic``: a policy trained
+    with an entropy bonus may loop when it always takes its likeliest action), leaving out the tests already logged.
     """
     commands = []
     for name, kwargs in ((NAV.split("/")[-1], []), (SPARSE.split("/")[-1], ["--env-kwargs", "dense:False"])):
-        if _logged_episodes(glob.glob(os.path.join(run_dir, algo, "*", "tests", name))) >= episodes:
-            continue
-        cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
-        cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name, "--seed", "10000", "--num-threads", "1"]
-        commands.append(cmd + ["--deterministic", "--verbose", "0"])
+        for suffix, mode in (("", "--deterministic"), ("-stochastic", "--stochastic")):
+            if _logged_episodes(glob.glob(os.path.join(run_dir, algo, "*", "tests", name + suffix))) >= episodes:
+                continue
+            cmd = [sys.executable, "-m", "sb3_branching", "enjoy", "--algo", algo, "--env", NAV, "-f", run_dir]
+            cmd += ["--episodes", str(episodes), *kwargs, "--test-name", name + suffix, "--seed", "10000"]
+            commands.append(cmd + ["--num-threads", "1", mode, "--verbose", "0"])
     return commands
 
 
@@ -504,7 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--only", default=None, help="only jobs whose name contains this")
     parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes per task")
     parser.add_argument(
-        "--test-episodes", type=int, default=50, help="deterministic test episodes per navigation run and task (0: none)"
+        "--test-episodes", type=int, default=50, help="test episodes per navigation run, task and action mode (0: none)"
     )
     args = parser.parse_args(argv)
     job_list = jobs(args.sections, args.seeds, args.steps, args.ablation_seeds, args.tasks, args.checkpoint_every)

@@ -77,8 +77,9 @@ def test_a_killed_job_resumes_and_a_finished_navigation_run_is_tested(tmp_path) 
     assert load_episodes(run)["l"].sum() <= STEPS  # no episode logged twice
     rows = (root / "jobs.csv").read_text().splitlines()
     assert len(rows) == 1 and rows[0].startswith("main,nav-bppo-seed0,bppo,,0,3072,0,"), rows
-    # tested on the dense training task and on the sparse one, 2 episodes each, logs compressed for the commit
-    for name in ("DoomNavigateDense-v0", "DoomNavigate-v0"):
+    # tested on the dense training task and on the sparse one, deterministic and stochastic, 2 episodes each, logs
+    # compressed for the commit
+    for name in ("DoomNavigateDense-v0", "DoomNavigate-v0", "DoomNavigateDense-v0-stochastic", "DoomNavigate-v0-stochastic"):
         tests = os.path.join(run, "tests", name)
         assert glob.glob(os.path.join(tests, "*.monitor.csv.gz")), f"{tests} holds no compressed test log"
         assert len(load_episodes(tests)) == 2
