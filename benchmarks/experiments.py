@@ -401,7 +401,7 @@ def test(root: str, episodes: int, workers: int) -> int:
     Test every finished navigation run of :data:`TESTED_MODELS` (thesis Figure 4.9) that is not tested yet: see
     :func:`test_commands`. ``train`` does it as each of these runs finishes, because the model zips are not committed
     (a run whose model is gone, e.g. trained in an earlier checkout, is reported and left out). Returns the number of
-    runs that could not be tested.
+    runs left untested for that reason plus the number of test commands that failed.
     """
     commands, untestable = [], 0
     for job_dir in sorted(glob.glob(os.path.join(root, "runs", "main", "nav-*-seed*"))):
