@@ -17,7 +17,8 @@ DoomChop-v0 (MineRLTreechop: +1 per log after a run of hits on the tree), ``atta
 default campaign). Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO
 relaxed and A2C + BranchingPolicy), ``reduced`` (BPPO, BPPO_DEMO on the reduced action space), ``ablation`` (joint
 branch loss, fixed std, the default network instead of the thesis'; navigation) and ``extra`` (stock PPO +
-BranchingPolicy, one seed). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
+BranchingPolicy with the thesis network, one seed per task, and on navigation a second seed and the default
+network, two seeds). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
 and ``--only`` (substring of the job name) select what runs.
 
 Every job is one ``python -m sb3_branching train ... --checkpoint-every N`` process (``--checkpoint-every``, default
@@ -79,8 +80,10 @@ ABLATION_MODELS = [
     ("bppo-fixed-std", "bppo", "fixed-std", False),
     ("bppo-default-network", "bppo", "default-network", False),
 ]
-#: stock PPO with this package's BranchingPolicy (the sb3_branching/hyperparams/ppo.yml entries), one seed per task
-EXTRA_MODELS = [("ppo-branching", "ppo", None, False)]
+#: stock PPO with this package's BranchingPolicy: the sb3_branching/hyperparams/ppo.yml entries (thesis network) on
+#: every task, one seed (two on navigation), and with the default network (``preset="sb3"``) on navigation, two seeds:
+#: issue 13's default-vs-thesis comparison for stock PPO at the campaign's budget
+EXTRA_MODELS = [("ppo-branching", "ppo", None, False), ("ppo-default-network", "ppo", "default-network", False)]
 #: the thesis' name of each model above, in the tables and plots (the report adds " (reduced)" for the runs on the
 #: reduced action space, which it recognises by their ReduceActionDims wrapper)
 THESIS_NAMES = {
@@ -96,6 +99,7 @@ THESIS_NAMES = {
     "bppo-fixed-std": "BPPO (fixed std)",
     "bppo-default-network": "BPPO (default network)",
     "ppo-branching": "PPO",
+    "ppo-default-network": "PPO (default network)",
 }
 
 
@@ -176,7 +180,8 @@ def jobs(
         "main": [(task, m, seeds) for task in tasks for m in MAIN_MODELS],
         "reduced": [(task, m, ablation_seeds) for task in tasks for m in REDUCED_MODELS],
         "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS] if "nav" in tasks else [],
-        "extra": [(task, m, seeds[:1]) for task in tasks for m in EXTRA_MODELS],
+        "extra": [("nav", m, ablation_seeds) for m in EXTRA_MODELS if "nav" in tasks]
+        + [(task, EXTRA_MODELS[0], seeds[:1]) for task in tasks if task != "nav"],
     }
     for section in sections:
         # seed by seed, so that a partial run has every model at the first seeds
@@ -238,6 +243,7 @@ RATES = {
 RATES.update({"bppo-demo": RATES["bppo"] / 1.64, "bdq-demo": RATES["bdq"] / 1.5})
 RATES.update({"bppo-reduced": RATES["bppo"], "bppo-demo-reduced": RATES["bppo-demo"]})
 RATES.update({"bppo-joint": RATES["bppo"], "bppo-fixed-std": RATES["bppo"]})
+RATES.update({"ppo-default-network": RATES["bppo-default-network"]})
 #: finished jobs shorter than this are left out of the measured rates (their fixed costs dominate)
 MIN_MEASURED_STEPS = 50_000
 

@@ -57,6 +57,12 @@ sb3_branching/DoomNavigateDense-v0: &doom
     - sb3_branching.HybridActionWrapper
     - sb3_branching.ContinuousRelaxation
 
+# issue 13's default: SB3's MultiInputPolicy-sized network (the package default) instead of the thesis network
+# (benchmarks/experiments.py, section extra)
+"sb3_branching/DoomNavigateDense-v0:default-network":
+  <<: *doom
+  policy_kwargs: "dict(preset='sb3')"
+
 sb3_branching/DoomNavigate-v0:
   <<: *doom
 
