@@ -45,7 +45,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from experiments import wall_times  # the jobs.csv table of the thesis experiments
+from thesis_report import wall_times  # the jobs.csv table of the thesis experiments
 
 from sb3_branching.common.checkpoints import (
     TrainingCheckpoints,

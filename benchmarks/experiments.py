@@ -9,7 +9,7 @@ Steps (each resumable)::
     python benchmarks/experiments.py record              # expert demonstrations, recorded once (fixed seeds)
     python benchmarks/experiments.py train --workers 2   # every training job (see JOBS), 2 at a time
     python benchmarks/experiments.py test                # navigation agents, dense and sparse DoomNavigate-v0 (left over)
-    python benchmarks/experiments.py report              # tables + plots (sb3_branching.report), thesis names
+    python benchmarks/experiments.py report              # tables + plots, the thesis' tables beside (thesis_report.py)
     python benchmarks/experiments.py all --workers 2     # record, train, test, report in a row
 
 Tasks (``--tasks``, default ``nav chop``): ``nav`` = DoomNavigateDense-v0 (MineRLNavigateDense), ``chop`` = the sparse
@@ -42,7 +42,6 @@ import argparse
 import csv
 import glob
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -50,6 +49,8 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
+
+from thesis_report import model_of, report
 
 NAV = "sb3_branching/DoomNavigateDense-v0"
 SPARSE = "sb3_branching/DoomNavigate-v0"
@@ -84,23 +85,6 @@ ABLATION_MODELS = [
 #: every task, one seed (two on navigation), and with the default network (``preset="sb3"``) on navigation, two seeds:
 #: issue 13's default-vs-thesis comparison for stock PPO at the campaign's budget
 EXTRA_MODELS = [("ppo-branching", "ppo", None, False), ("ppo-default-network", "ppo", "default-network", False)]
-#: the thesis' name of each model above, in the tables and plots (the report adds " (reduced)" for the runs on the
-#: reduced action space, which it recognises by their ReduceActionDims wrapper)
-THESIS_NAMES = {
-    "bppo": "BPPO",
-    "bppo-demo": "BPPO_DEMO",
-    "bdq": "BDQ",
-    "bdq-demo": "BDQ_DEMO",
-    "ppo-relaxed": "PPO_RELAXED",
-    "a2c-branching": "A2C",
-    "bppo-reduced": "BPPO",
-    "bppo-demo-reduced": "BPPO_DEMO",
-    "bppo-joint": "BPPO (joint loss)",
-    "bppo-fixed-std": "BPPO (fixed std)",
-    "bppo-default-network": "BPPO (default network)",
-    "ppo-branching": "PPO",
-    "ppo-default-network": "PPO (default network)",
-}
 
 
 @dataclass
@@ -252,11 +236,6 @@ def _done_marker(job: Job, root: str) -> str:
     return job.folder(root) + ".done"
 
 
-def _model_of(job_name: str) -> str:
-    """``nav-bppo-demo-seed0`` -> ``bppo-demo``."""
-    return re.sub(r"-seed\d+$", "", job_name.split("-", 1)[1])
-
-
 def rates(root: str) -> dict[str, float]:
     """Env steps/s per model: :data:`RATES`, replaced by the mean rate of this root's finished jobs (``jobs.csv``)."""
     out = dict(RATES)
@@ -266,7 +245,7 @@ def rates(root: str) -> dict[str, float]:
         with open(path, newline="") as fh:
             for row in csv.reader(fh):
                 if len(row) >= 8 and row[6] == "0" and int(row[5]) >= MIN_MEASURED_STEPS and float(row[7]) > 0:
-                    measured.setdefault(_model_of(row[1]), []).append(int(row[5]) / float(row[7]))
+                    measured.setdefault(model_of(row[1]), []).append(int(row[5]) / float(row[7]))
     out.update({model: sum(values) / len(values) for model, values in measured.items()})
     return out
 
@@ -411,7 +390,7 @@ def test(root: str, episodes: int, workers: int) -> int:
     """
     commands, untestable = [], 0
     for job_dir in sorted(glob.glob(os.path.join(root, "runs", "main", "nav-*-seed*"))):
-        model = _model_of(os.path.basename(job_dir))
+        model = model_of(os.path.basename(job_dir))
         if model not in TESTED_MODELS or not os.path.exists(job_dir + ".done"):
             continue
         algo = next(a for m, a, _, _ in MAIN_MODELS if m == model)
@@ -424,76 +403,6 @@ def test(root: str, episodes: int, workers: int) -> int:
     with ThreadPoolExecutor(max_workers=workers) as pool:
         untestable += sum(rc != 0 for rc in pool.map(play, commands))
     return untestable
-
-
-# --- report ---------------------------------------------------------------------------------------------------------
-def thesis_labels(job_folders: Sequence[str]) -> dict[str, str]:
-    """
-    The thesis' model name of each job folder (``<root>/runs/<section>/<task>-<model>-seed<n>``), as the report's
-    ``labels`` (keyed by folder: every run under it gets the name).
-    """
-    labels = {}
-    for folder in job_folders:
-        job = os.path.basename(os.path.normpath(folder))
-        model = re.sub(r"-seed\d+$", "", job.split("-", 1)[1])
-        labels[folder] = THESIS_NAMES[model]
-    return labels
-
-
-def report(root: str, out: str) -> None:
-    """:func:`sb3_branching.report.write_report` per task and comparison into ``out/<name>/``, with the thesis' names."""
-    from sb3_branching.report import write_report
-
-    runs = os.path.join(root, "runs")
-    groups = {
-        task: sorted(glob.glob(os.path.join(runs, "main", f"{task}-*")) + glob.glob(os.path.join(runs, "extra", f"{task}-*")))
-        for task in TASKS
-    }
-    for task in TASKS:
-        originals = glob.glob(os.path.join(runs, "main", f"{task}-bppo-seed*")) + glob.glob(
-            os.path.join(runs, "main", f"{task}-bppo-demo-seed*")
-        )
-        groups[f"{task}-reduced"] = sorted(originals + glob.glob(os.path.join(runs, "reduced", f"{task}-*")))
-    groups["nav-ablation"] = sorted(
-        glob.glob(os.path.join(runs, "main", "nav-bppo-seed*")) + glob.glob(os.path.join(runs, "ablation", "nav-*"))
-    )
-    parts = []
-    for name, dirs in groups.items():
-        dirs = [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
-        if not dirs:
-            print(f"{name}: no finished runs")
-            continue
-        result = write_report(dirs, os.path.join(out, name), smooth=20, labels=thesis_labels(dirs))
-        print(f"{name}: {len(result['runs'])} runs, {len(result['failed'])} failed -> {os.path.join(out, name)}")
-        with open(os.path.join(out, name, "summary.md")) as fh:
-            parts.append(f"## {name}\n\n" + fh.read().split("\n", 1)[1].strip() + "\n")
-    parts.append("## Wall time per training run (s)\n\n" + wall_times(root) + "\n")
-    with open(os.path.join(out, "tables.md"), "w") as fh:
-        fh.write("# Tables (written by benchmarks/experiments.py report)\n\n" + "\n".join(parts))
-    print(f"wrote {os.path.join(out, 'tables.md')}")
-
-
-def wall_times(root: str) -> str:
-    """Markdown table of the wall time of each (section, task, model) over seeds, from ``jobs.csv`` (the last row of
-    each finished run: ``runs/<section>/<job>.done``)."""
-    import pandas as pd
-
-    path = os.path.join(root, "jobs.csv")
-    if not os.path.exists(path):
-        return "(no jobs.csv)"
-    df = pd.read_csv(path, names=["section", "job", "algo", "variant", "seed", "steps", "rc", "wall_s"])
-    df = df[df["rc"] == 0].drop_duplicates("job", keep="last")
-    # only runs that are there and finished (a row of a run whose folder was lost or restarted is not counted)
-    df = df[[os.path.exists(os.path.join(root, "runs", s, f"{j}.done")) for s, j in zip(df["section"], df["job"])]]
-    df["run"] = df["job"].str.replace(r"-seed\d+$", "", regex=True)
-    table = df.groupby(["section", "run"]).agg(
-        seeds=("seed", "count"), steps=("steps", "first"), mean_s=("wall_s", "mean"), total_s=("wall_s", "sum")
-    )
-    lines = ["| Section | Run | Seeds | Env steps | Mean wall s | Total wall s |", "|---|---|---|---|---|---|"]
-    for (section, run), row in table.iterrows():
-        lines.append(f"| {section} | {run} | {int(row.seeds)} | {int(row.steps)} | {row.mean_s:.0f} | {row.total_s:.0f} |")
-    lines.append(f"| all | | {len(df)} | | | {df['wall_s'].sum():.0f} |")
-    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -538,7 +447,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.step in ("test", "all"):
         failed += test(args.root, args.test_episodes, args.workers)
     if args.step in ("report", "all"):
-        report(args.root, args.out)
+        report(args.root, args.out, list(TASKS))
     return 1 if failed else 0
 
 

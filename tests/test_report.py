@@ -394,16 +394,19 @@ def test_cli_report_names_bad_files_and_strict_fails_with_the_path(logs, tmp_pat
     assert f"{bad}: empty file" in capsys.readouterr().err
 
 
-# --- benchmarks/experiments.py: the thesis' names ------------------------------------------------------------------
+# --- benchmarks/experiments.py, benchmarks/thesis_report.py: the thesis' names and tables ----------------------------
 def test_experiments_label_the_committed_runs_with_the_thesis_names() -> None:
-    """Every run of benchmarks/results/*/runs.csv gets the thesis name it was published under."""
-    experiments = load_benchmark("experiments")
+    """Every run of benchmarks/results/*/runs.csv gets the thesis name it was published under, and every job of the
+    campaign has a thesis name."""
+    experiments, thesis_report = load_benchmark("experiments"), load_benchmark("thesis_report")
+    job_list = experiments.jobs(["main", "reduced", "ablation", "extra"], [0, 1, 2], 1000, [0, 1], ["nav", "chop"])
+    assert {thesis_report.model_of(job.name) for job in job_list} <= set(thesis_report.THESIS_NAMES)
     for path in sorted(glob.glob(str(REPO / "benchmarks/results/*/runs.csv"))):
         stats = pd.read_csv(path)
         for _, row in stats.iterrows():
             job = row["path"].split("/")  # <root>/runs/<section>/<job>/<algo>/<env>_<n>
             folder = "/".join(job[: job.index("runs") + 3])
-            assert experiments.thesis_labels([folder]) == {folder: row["model"]}, row["path"]
+            assert thesis_report.thesis_labels([folder]) == {folder: row["model"]}, row["path"]
             assert row["reduced"] == (job[job.index("runs") + 1] == "reduced")
 
 
@@ -421,11 +424,31 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
     experiments.report(str(root), str(tmp_path / "results"))
     tables = (tmp_path / "results" / "tables.md").read_text()
     nav = tables[tables.index("## nav\n") : tables.index("## nav-reduced")]
-    assert [line.split(" |")[0] for line in nav.splitlines() if line.startswith("| ") and "±" in line] == [
+    ours = nav[: nav.index("### Against the thesis")]
+    assert [line.split(" |")[0] for line in ours.splitlines() if line.startswith("| ") and "±" in line] == [
         "| BPPO",
         "| BPPO_DEMO",
         "| PPO_RELAXED",
     ]
     reduced = tables[tables.index("## nav-reduced") :]
     assert "| BPPO (reduced) |" in reduced and "| BPPO_DEMO |" in reduced and "(no jobs.csv)" in tables
+    # the thesis' Table 4.1 beside ours: our figures from the summary, the models not run named
+    summary = pd.read_csv(tmp_path / "results" / "nav" / "summary.csv")
+    train = summary[summary["phase"] == "train"].set_index("label")
+    against = nav[nav.index("### Against the thesis' Table 4.1") :]
+    bppo = train.loc["BPPO"]
+    assert f"| BPPO | {bppo.mean_mean:.2f} ± {bppo.mean_std:.2f} | 49.27 | " in against
+    assert "| BDQ | not run yet | 34.90 |" in against and "| BPPO_DEMO | not run yet | not run yet | 16% | 6% |" in against
+    first, second = ("BPPO", "BPPO_DEMO") if bppo.mean_mean > train.loc["BPPO_DEMO"].mean_mean else ("BPPO_DEMO", "BPPO")
+    assert f"ours {first} > {second}; thesis BPPO_DEMO > BPPO > BDQ_DEMO > BDQ; {int(first == 'BPPO_DEMO')} of 1 " in against
+    assert "(models not run yet: BDQ_DEMO, BDQ)" in against
     assert (tmp_path / "results" / "nav-reduced" / f"reduced_{SLUG}.png").is_file()
+
+
+def test_thesis_orderings_compare_ties_and_pairs() -> None:
+    thesis_report = load_benchmark("thesis_report")
+    assert thesis_report.ordering({"A": 1.0, "B": 3.0, "C": 1.004, "D": 2.0}) == "B > D > C = A"  # sorted by value, tied to two decimals
+    theirs = {"A": 4.0, "B": 3.0, "C": 0.0, "D": 0.0}
+    assert thesis_report.pairs_in_order({"A": 5.0, "B": 6.0, "C": 0.001, "D": 0.0}, theirs) == (5, 6)  # A-B swapped
+    assert thesis_report.pairs_in_order({"A": 5.0, "C": 1.0, "D": 0.0}, theirs) == (2, 3)  # C-D: ours not tied
+    assert thesis_report.pairs_in_order({}, theirs) == (0, 0)
