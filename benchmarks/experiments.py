@@ -10,6 +10,7 @@ Steps (each resumable)::
     python benchmarks/experiments.py train --workers 2   # every training job (see JOBS), 2 at a time
     python benchmarks/experiments.py test                # navigation agents, dense and sparse DoomNavigate-v0 (left over)
     python benchmarks/experiments.py report              # tables + plots, the thesis' tables beside (thesis_report.py)
+    python benchmarks/experiments.py report --results benchmarks/RESULTS.md   # and regenerate its report blocks
     python benchmarks/experiments.py all --workers 2     # record, train, test, report in a row
 
 Tasks (``--tasks``, default ``nav chop``): ``nav`` = DoomNavigateDense-v0 (MineRLNavigateDense), ``chop`` = the sparse
@@ -213,7 +214,7 @@ def record(root: str, episodes: int, tasks: Sequence[str] = DEFAULT_TASKS) -> No
 #: env steps/s of one job (one torch thread) on the 2-core build machine (AMD EPYC, AVX2) with the other core busy:
 #: BPPO and stock PPO + BranchingPolicy with the thesis network, and BPPO with the default network, from the 150k-step
 #: runs of benchmarks/results/defaults/jobs.csv (8 envs x 128 steps); BDQ, PPO_RELAXED and A2C from the 16k-step runs
-#: of benchmarks/RESULTS.md (nav rows); the demonstration variants: the base rate over the wall-time ratio of those
+#: of benchmarks/results/RESULTS-16k.md (nav rows); the demonstration variants: the base rate over the wall-time ratio of those
 #: 16k runs (interleaved BC / DQfD batches, the pretraining amortised). :func:`rates` replaces them by the rates of
 #: this root's finished jobs.
 RATES = {
@@ -262,6 +263,17 @@ def estimate(job_list: list[Job], root: str, workers: int) -> str:
         f"to start; {sum(left.values()):,} env steps to go; estimate {seconds / 3600:.1f} h with {workers} workers "
         "(measured env steps/s per job: " + ", ".join(f"{m} {rate[m]:.0f}" for m in sorted({j.model for j in job_list})) + ")"
     )
+
+
+def campaign_status(job_list: list[Job], root: str, workers: int) -> str:
+    """Today's date, what :func:`estimate` says, then the jobs not finished yet by section and run (``nav-bdq seeds 1, 2``)."""
+    todo: dict[tuple[str, str], list[int]] = {}
+    for job in job_list:
+        if job.remaining(root) > 0:
+            todo.setdefault((job.section, f"{job.task}-{job.model}"), []).append(job.seed)
+    left = "; ".join(f"{sec} {run} seed{'s' * (len(s) > 1)} {', '.join(map(str, s))}" for (sec, run), s in todo.items())
+    head = f"{time.strftime('%Y-%m-%d')}: " + estimate(job_list, root, workers)
+    return head + (f". Not finished yet: {left}." if todo else ". Every job is finished.")
 
 
 def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, float]:
@@ -410,6 +422,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("step", choices=["record", "train", "test", "report", "all", "list"])
     parser.add_argument("--root", default="logs/experiments", help="demonstrations, runs and jobs.csv go here")
     parser.add_argument("--out", default="benchmarks/results", help="report folder (tables, PNGs)")
+    parser.add_argument(
+        "--results", default=None, help="report: regenerate the <!-- report:NAME --> blocks of this file (RESULTS.md)"
+    )
     parser.add_argument("--sections", nargs="+", default=["main", "reduced", "ablation", "extra"])
     parser.add_argument(
         "--tasks", nargs="+", default=DEFAULT_TASKS, choices=list(TASKS), help="tasks of the jobs and of 'record'"
@@ -447,7 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.step in ("test", "all"):
         failed += test(args.root, args.test_episodes, args.workers)
     if args.step in ("report", "all"):
-        report(args.root, args.out, list(TASKS))
+        report(args.root, args.out, list(TASKS), args.results, campaign_status(job_list, args.root, args.workers))
     return 1 if failed else 0
 
 

@@ -55,6 +55,8 @@ THESIS_TABLES: dict[str, tuple[str, dict[str, tuple[float, float, float, float, 
 THESIS_TEST_SUCCESSES = {"BPPO_DEMO": (3, 8), "BDQ_DEMO": (0, 0)}
 #: the sparse test of benchmarks/experiments.py: its deterministic and its sampled-action phase
 SPARSE_TEST_PHASES = {"deterministic": "test:DoomNavigate-v0", "sampled": "test:DoomNavigate-v0-stochastic"}
+#: a block of RESULTS.md that ``report --results FILE`` regenerates: ``<!-- report:NAME -->`` ... ``<!-- /report:NAME -->``
+BLOCK = re.compile(r"(<!-- report:(?P<name>[\w-]+) -->\n)(.*?)(<!-- /report:(?P=name) -->)", re.S)
 
 
 def model_of(job_name: str) -> str:
@@ -155,7 +157,48 @@ def thesis_comparison(summary: Any, task: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def report(root: str, out: str, tasks: Sequence[str] = ("nav", "attack", "chop")) -> None:
+def per_seed(stats: Any) -> str:
+    """One line: each model's mean training reward per seed (``--seed`` order), from ``write_report``'s ``stats``."""
+    train = stats[stats["phase"] == "train"].sort_values(["label", "seed"])
+    groups = train.groupby("label", sort=True)
+    models = [f"{label} " + " / ".join(f"{value:.2f}" for value in group["mean"]) for label, group in groups]
+    return "Per seed (mean training reward, in `--seed` order): " + "; ".join(models) + "."
+
+
+def captions(markdown: str) -> str:
+    """``### Title`` headings as ``*Title*`` captions: the blocks sit under RESULTS.md's own headings."""
+    return re.sub(r"^### (.+)$", r"*\1*", markdown, flags=re.M)
+
+
+def fill_blocks(path: str, parts: Mapping[str, str]) -> list[str]:
+    """
+    Regenerate the :data:`BLOCK` s of a Markdown file (``benchmarks/RESULTS.md``) in place: block ``NAME`` gets
+    ``parts[NAME]`` (its headings as :func:`captions`), the text outside the blocks stays as it is.
+
+    :param path: the Markdown file
+    :param parts: text per block name
+    :return: the names of the blocks filled, in file order
+    :raises ValueError: naming the file, for a block name not in ``parts`` (with the known names); nothing is written
+    """
+    with open(path) as fh:
+        text = fh.read()
+    names = [m.group("name") for m in BLOCK.finditer(text)]
+    unknown = [name for name in names if name not in parts]
+    if unknown:
+        raise ValueError(f"{path}: unknown report block(s) {', '.join(unknown)}; known: {', '.join(sorted(parts))}")
+    text = BLOCK.sub(lambda m: m.group(1) + captions(parts[m.group("name")]).strip() + "\n" + m.group(4), text)
+    with open(path, "w") as fh:
+        fh.write(text)
+    return names
+
+
+def report(
+    root: str,
+    out: str,
+    tasks: Sequence[str] = ("nav", "attack", "chop"),
+    results: str | None = None,
+    status: str = "",
+) -> None:
     """
     :func:`sb3_branching.report.write_report` per task and comparison into ``out/<name>/``, with the thesis' names,
     and ``out/tables.md``: every summary, :func:`thesis_comparison` under each task and :func:`wall_times`.
@@ -163,8 +206,12 @@ def report(root: str, out: str, tasks: Sequence[str] = ("nav", "attack", "chop")
     :param root: the campaign root (``<root>/runs/<section>/<job>``, ``<root>/jobs.csv``)
     :param out: report folder (created)
     :param tasks: the task keys of the job names
+    :param results: a Markdown file whose blocks (:func:`fill_blocks`) are regenerated: ``NAME`` (the training
+        table of group ``NAME``, e.g. ``nav``, ``chop-reduced``, ``nav-ablation``, with :func:`per_seed`),
+        ``NAME-tests`` (its test tables), ``NAME-thesis`` (:func:`thesis_comparison`), ``wall-times`` and ``status``
+    :param status: the text of the ``status`` block (what is done, what remains)
     """
-    from sb3_branching.report import write_report
+    from sb3_branching.report import markdown_tables, write_report
 
     runs = os.path.join(root, "runs")
     groups = {
@@ -179,8 +226,11 @@ def report(root: str, out: str, tasks: Sequence[str] = ("nav", "attack", "chop")
     groups["nav-ablation"] = sorted(
         glob.glob(os.path.join(runs, "main", "nav-bppo-seed*")) + glob.glob(os.path.join(runs, "ablation", "nav-*"))
     )
-    parts = []
+    parts, blocks = [], {"wall-times": wall_times(root), "status": status}
     for name, dirs in groups.items():
+        blocks.update({name: "(no finished runs yet)", f"{name}-tests": "(no finished runs yet)"})
+        if name in THESIS_TABLES:
+            blocks[f"{name}-thesis"] = "(no finished runs yet)"
         dirs = [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
         if not dirs:
             print(f"{name}: no finished runs")
@@ -189,12 +239,19 @@ def report(root: str, out: str, tasks: Sequence[str] = ("nav", "attack", "chop")
         print(f"{name}: {len(result['runs'])} runs, {len(result['failed'])} failed -> {os.path.join(out, name)}")
         with open(os.path.join(out, name, "summary.md")) as fh:
             parts.append(f"## {name}\n\n" + fh.read().split("\n", 1)[1].strip() + "\n")
+        summary = result["summary"]
+        blocks[name] = markdown_tables(summary[summary["phase"] == "train"]) + "\n" + per_seed(result["stats"])
+        tests = summary[summary["phase"] != "train"]
+        blocks[f"{name}-tests"] = markdown_tables(tests) if len(tests) else "(no test episodes)"
         if name in THESIS_TABLES:
-            parts.append(thesis_comparison(result["summary"], name))
-    parts.append("## Wall time per training run (s)\n\n" + wall_times(root) + "\n")
+            blocks[f"{name}-thesis"] = thesis_comparison(summary, name)
+            parts.append(blocks[f"{name}-thesis"])
+    parts.append("## Wall time per training run (s)\n\n" + blocks["wall-times"] + "\n")
     with open(os.path.join(out, "tables.md"), "w") as fh:
         fh.write("# Tables (written by benchmarks/experiments.py report)\n\n" + "\n".join(parts))
     print(f"wrote {os.path.join(out, 'tables.md')}")
+    if results is not None:
+        print(f"{results}: regenerated blocks {', '.join(fill_blocks(results, blocks)) or '(none)'}")
 
 
 def wall_times(root: str) -> str:

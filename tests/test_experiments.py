@@ -113,3 +113,21 @@ def test_replicates_train_on_disjoint_env_seeds() -> None:
         n_envs = max(entry.get("n_envs", 1) for entry in entries.values())
         env_seeds = [set(range(seed, seed + n_envs)) for seed in seeds]
         assert all(a.isdisjoint(b) for i, a in enumerate(env_seeds) for b in env_seeds[i + 1 :]), (model, seeds)
+
+
+def test_status_names_the_jobs_not_finished(tmp_path) -> None:
+    """The status block of RESULTS.md: the estimate, then what is left by section and run, with the seeds."""
+    experiments = load_benchmark("experiments")
+    job_list = experiments.jobs(["main"], [0, 1], 1000, [0], ["nav"])
+    for job in job_list:
+        if job.name in ("nav-bppo-seed0", "nav-bppo-seed1", "nav-bdq-seed0"):
+            os.makedirs(job.folder(str(tmp_path)))
+            Path(job.folder(str(tmp_path)) + ".done").write_text("1.0\n")
+    text = experiments.campaign_status(job_list, str(tmp_path), 2)
+    assert text.startswith(time.strftime("%Y-%m-%d") + ": 12 jobs: 3 done, 0 to resume from a checkpoint, 9 to start; 9,000")
+    assert text.endswith(
+        ". Not finished yet: main nav-bppo-demo seeds 0, 1; main nav-bdq-demo seeds 0, 1; main nav-ppo-relaxed seeds 0, 1;"
+        " main nav-a2c-branching seeds 0, 1; main nav-bdq seed 1."
+    )
+    done = [job for job in job_list if job.name in ("nav-bppo-seed0", "nav-bdq-seed0")]
+    assert experiments.campaign_status(done, str(tmp_path), 2).endswith(". Every job is finished.")

@@ -421,8 +421,22 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
             demo, reduced = "demo" in job, "reduced" in job
             _zoo_run(str(folder), algo, 1, seed, rng.normal(10, 1, 40), demo=demo, reduced=reduced)
             (folder.parent / f"{folder.name}.done").write_text("1.0\n")
-    experiments.report(str(root), str(tmp_path / "results"))
+    results = tmp_path / "RESULTS.md"
+    blocks = "".join(f"<!-- report:{n} -->\nold {n}\n<!-- /report:{n} -->\n" for n in ("status", "nav", "nav-tests", "chop"))
+    results.write_text("# Results\n\nhand-written\n" + blocks + "closing text\n")
+    experiments.report(str(root), str(tmp_path / "results"), results=str(results), status="3 of 4 runs are finished")
     tables = (tmp_path / "results" / "tables.md").read_text()
+    # RESULTS.md: its blocks regenerated from the runs, the text around them kept
+    filled = results.read_text()
+    assert filled.startswith("# Results\n\nhand-written\n<!-- report:status -->\n3 of 4 runs are finished\n")
+    assert filled.endswith("<!-- /report:chop -->\nclosing text\n") and "old " not in filled
+    nav_block = filled[filled.index("<!-- report:nav -->") : filled.index("<!-- /report:nav -->")]
+    per_seed = pd.read_csv(tmp_path / "results" / "nav" / "runs.csv").query("label == 'BPPO' and phase == 'train'")
+    assert "| BPPO | " in nav_block and "| PPO_RELAXED | " in nav_block and "BPPO (reduced)" not in nav_block
+    assert "\n*sb3_branching/DoomNavigateDense-v0: training episodes*\n" in nav_block and "###" not in filled
+    assert "BPPO " + " / ".join(f"{v:.2f}" for v in per_seed.sort_values("seed")["mean"]) + ";" in nav_block
+    assert "<!-- report:nav-tests -->\n(no test episodes)\n" in filled
+    assert "<!-- report:chop -->\n(no finished runs yet)\n" in filled
     nav = tables[tables.index("## nav\n") : tables.index("## nav-reduced")]
     ours = nav[: nav.index("### Against the thesis")]
     assert [line.split(" |")[0] for line in ours.splitlines() if line.startswith("| ") and "±" in line] == [
@@ -445,9 +459,21 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
     assert (tmp_path / "results" / "nav-reduced" / f"reduced_{SLUG}.png").is_file()
 
 
+def test_results_blocks_with_an_unknown_name_are_refused_and_the_file_is_kept(tmp_path) -> None:
+    thesis_report = load_benchmark("thesis_report")
+    path = tmp_path / "RESULTS.md"
+    text = "<!-- report:nav -->\nx\n<!-- /report:nav -->\n<!-- report:navv -->\ny\n<!-- /report:navv -->\n"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=r"RESULTS.md: unknown report block\(s\) navv; known: chop, nav"):
+        thesis_report.fill_blocks(str(path), {"nav": "new", "chop": "c"})
+    assert path.read_text() == text
+    assert thesis_report.fill_blocks(str(path), {"nav": "new\n", "navv": "z"}) == ["nav", "navv"]
+    assert path.read_text() == text.replace("\nx\n", "\nnew\n").replace("\ny\n", "\nz\n")
+
+
 def test_thesis_orderings_compare_ties_and_pairs() -> None:
     thesis_report = load_benchmark("thesis_report")
-    assert thesis_report.ordering({"A": 1.0, "B": 3.0, "C": 1.004, "D": 2.0}) == "B > D > C = A"  # sorted by value, tied to two decimals
+    assert thesis_report.ordering({"A": 1.0, "B": 3.0, "C": 1.004, "D": 2.0}) == "B > D > C = A"  # tied at 2 decimals
     theirs = {"A": 4.0, "B": 3.0, "C": 0.0, "D": 0.0}
     assert thesis_report.pairs_in_order({"A": 5.0, "B": 6.0, "C": 0.001, "D": 0.0}, theirs) == (5, 6)  # A-B swapped
     assert thesis_report.pairs_in_order({"A": 5.0, "C": 1.0, "D": 0.0}, theirs) == (2, 3)  # C-D: ours not tied

@@ -2,7 +2,7 @@
 # experiments in benchmarks/RESULTS.md):  python -m sb3_branching train --algo a2c --env ID
 # SB3's A2C defaults (RMSprop, lr 7e-4, gae_lambda 1) except n_steps 16 and ent_coef 0.01.
 # Continuous branches act in [-1, 1] (HybridActionWrapper's default): the learned std of the Doom entries starts at
-# 1 = 10 degrees per step. The runs of benchmarks/RESULTS.md predate normalisation and started at 1 degree
+# 1 = 10 degrees per step. The 16k-step runs (benchmarks/results/RESULTS-16k.md) predate normalisation: 1 degree
 # (log_std_init=0 in degrees; in normalised units log_std_init = log(0.1) = -2.303, or HybridActionWrapper with
 # normalize: false).
 

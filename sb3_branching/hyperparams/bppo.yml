@@ -6,7 +6,7 @@
 # gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
 # env), Gaussian std fixed at 1 degree (1/180 in the [-1, 1] encoding), pretraining M = 50,000 steps, c = 2,
 # m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps.
-# Doom entries: the values the experiments in benchmarks/RESULTS.md ran with; the toy entry is for tests and demos.
+# Doom entries: the values the experiments of benchmarks/RESULTS.md run with; the toy entry is for tests and demos.
 
 sb3_branching/HybridTarget-v0:
   n_timesteps: 20000
@@ -28,9 +28,9 @@ sb3_branching/HybridTarget-v0:
 # pretraining (M = 1000) and lighter interleaving (c = 8, m = 50) because Doom episodes are 50-525 steps long
 # (MineRL's are thousands: c = 2, m = 500 would spend most of the time in behaviour cloning here).
 # Continuous branches act in [-1, 1] (HybridActionWrapper's default): the learned std starts at 1 = 10 degrees per
-# step. The runs of benchmarks/RESULTS.md predate normalisation and started at 1 degree (log_std_init=0 in degrees;
+# step. The 16k-step runs (benchmarks/results/RESULTS-16k.md) predate normalisation: 1 degree (log_std_init=0 in degrees;
 # in normalised units log_std_init = log(0.1) = -2.303, or HybridActionWrapper with normalize: false).
-# Network: preset="thesis" (thesis 4.3). Rollouts: 8 envs x 128 steps (RESULTS.md: 1 env x 1024 steps; the same
+# Network: preset="thesis" (thesis 4.3). Rollouts: 8 envs x 128 steps (RESULTS-16k.md: 1 env x 1024 steps; the same
 # rollout size and N x T = 128 x 8 segments, faster per env step); python -m sb3_branching train ... --vec-env subproc
 # steps the 8 games in parallel processes.
 sb3_branching/DoomNavigateDense-v0: &doom-navigate

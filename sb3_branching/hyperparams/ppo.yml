@@ -4,11 +4,11 @@
 #   python -m rl_zoo3.train --algo ppo --env sb3_branching/DoomNavigateDense-v0 --gym-packages sb3_branching \
 #       -conf hyperparams/ppo.yml
 # "<env id>:<variant>" keys need `python -m sb3_branching train --variant NAME`.
-# Values: the thesis' PPO values (4.3.3) where they apply. The Doom entries (BranchingPolicy, one seed per task; the
-# relaxed variants, three seeds) ran in benchmarks/experiments.py: results in benchmarks/RESULTS.md; the reduced
-# variant was not part of those runs. MineRL entries were not run here (no Minecraft).
+# Values: the thesis' PPO values (4.3.3) where they apply. The Doom entries run in benchmarks/experiments.py (results in
+# benchmarks/RESULTS.md): BranchingPolicy with the thesis network and (:default-network) the default one, and the
+# relaxed variants as the stock reference; the reduced variant is not part of the campaign. MineRL entries were not run here (no Minecraft).
 # Continuous branches act in [-1, 1] (HybridActionWrapper's default): the learned std of the Doom entries starts at
-# 1 = 10 degrees per step. The runs of benchmarks/RESULTS.md predate normalisation and started at 1 degree
+# 1 = 10 degrees per step. The 16k-step runs (benchmarks/results/RESULTS-16k.md) predate normalisation: 1 degree
 # (log_std_init=0 in degrees; in normalised units log_std_init = log(0.1) = -2.303, or HybridActionWrapper with
 # normalize: false); the relaxed variants' stock Gaussian is likewise std 1 over [-1, 1] now, over [-10, 10] then.
 
@@ -24,7 +24,7 @@ sb3_branching/HybridTarget-v0:
   gamma: 0.9
   ent_coef: 0.0
 
-# Network: preset="thesis" (as in benchmarks/RESULTS.md); rollouts: 8 envs x 128 steps (RESULTS.md: 1 x 1024)
+# Network: preset="thesis" (as in benchmarks/RESULTS.md); rollouts: 8 envs x 128 steps (RESULTS-16k.md: 1 x 1024)
 sb3_branching/DoomNavigateDense-v0: &doom
   n_timesteps: 200000
   policy: sb3_branching.BranchingPolicy
