@@ -94,9 +94,9 @@ def pairs_in_order(ours: Mapping[str, float], theirs: Mapping[str, float]) -> tu
 
 
 def _cell(row: Any, column: str, percent: bool = False) -> str:
-    scale, unit = (100.0, "%") if percent else (1.0, "")
-    mean, std = scale * row[f"{column}_mean"], scale * row[f"{column}_std"]
-    return f"{mean:.2f}{unit}" if int(row["seeds"]) < 2 else f"{mean:.2f} ± {std:.2f}{unit}"
+    from sb3_branching.report.tables import format_mean_std
+
+    return format_mean_std(row[f"{column}_mean"], row[f"{column}_std"], int(row["seeds"]), percent=percent)
 
 
 def thesis_comparison(summary: Any, task: str) -> str:

@@ -27,7 +27,15 @@ _STAT_TITLES = {
 }
 
 
-def _fmt(mean: float, std: float, seeds: int, percent: bool = False) -> str:
+def format_mean_std(mean: float, std: float, seeds: int, percent: bool = False) -> str:
+    """
+    A table cell: ``mean ± std`` across seeds (just the mean for one seed, ``-`` for a missing value).
+
+    :param mean: mean across seeds
+    :param std: standard deviation across seeds
+    :param seeds: number of seeds
+    :param percent: a fraction shown as a percentage
+    """
     if not np.isfinite(mean):
         return "-"
     scale, unit = (100.0, "%") if percent else (1.0, "")
@@ -60,7 +68,7 @@ def markdown_tables(summary: pd.DataFrame, window: int = 100) -> str:
         lines.append("|---" * (len(titles) + 3) + "|")
         for _, row in group.iterrows():
             cells = [
-                _fmt(row[f"{c}_mean"], row[f"{c}_std"], int(row["seeds"]), percent=c == "success_rate")
+                format_mean_std(row[f"{c}_mean"], row[f"{c}_std"], int(row["seeds"]), percent=c == "success_rate")
                 for c in STAT_COLUMNS
                 if c != "episodes"
             ]
