@@ -229,7 +229,9 @@ def _bdq_return(venv: Any) -> float:
     model = BDQ("MlpPolicy", venv, learning_starts=200, train_freq=1, target_update_interval=250,
                 exploration_fraction=0.3, buffer_size=5000, seed=0)  # fmt: skip
     model.learn(2500)
-    mean, _ = evaluate_policy(model, toy_env(bins=5), n_eval_episodes=30, deterministic=True)
+    eval_env = DummyVecEnv([functools.partial(toy_env, bins=5)])
+    eval_env.seed(123)  # the same evaluation episodes for both models
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=30, deterministic=True)
     return float(mean)
 
 
@@ -243,7 +245,8 @@ def test_bdq_learns_from_ray_as_from_dummy():
     finally:
         venv.close()
     assert from_ray > baseline + 8.0, (baseline, from_ray)
-    assert from_ray == pytest.approx(from_dummy, abs=1.0), (from_dummy, from_ray)
+    # same env seeds -> the same transitions -> the same model, scored on the same seeded evaluation episodes
+    assert from_ray == pytest.approx(from_dummy, abs=1e-6), (from_dummy, from_ray)
 
 
 # --- faults ---------------------------------------------------------------------------------------------------------
