@@ -1,0 +1,38 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 32
+  - - buffer_size
+    - 50000
+  - - env_wrapper
+    - - sb3_branching.HybridActionWrapper
+      - sb3_branching.common.wrappers.DiscretizeActions:
+          bins:
+          - -10
+          - 0
+          - 10
+  - - exploration_final_eps
+    - 0.05
+  - - exploration_fraction
+    - 0.5
+  - - frame_stack
+    - 4
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.00025
+  - - learning_starts
+    - 1000
+  - - monitor_kwargs
+    - dict(info_keywords=('is_success',))
+  - - n_timesteps
+    - 200000
+  - - policy
+    - MultiInputPolicy
+  - - policy_kwargs
+    - dict(preset='thesis')
+  - - replay_buffer_kwargs
+    - dict(frame_stack=4)
+  - - target_update_interval
+    - 1000
+  - - train_freq
+    - 8
