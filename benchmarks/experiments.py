@@ -18,8 +18,8 @@ DoomChop-v0 (MineRLTreechop: +1 per log after a run of hits on the tree), ``atta
 default campaign). Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO
 relaxed and A2C + BranchingPolicy), ``reduced`` (BPPO, BPPO_DEMO on the reduced action space), ``ablation`` (joint
 branch loss, fixed std, the default network instead of the thesis'; navigation) and ``extra`` (stock PPO +
-BranchingPolicy with the thesis network, one seed per task, and on navigation a second seed and the default
-network, two seeds). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
+BranchingPolicy with the thesis network, one seed per task, and on navigation all seeds and the default
+network, all seeds). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
 and ``--only`` (substring of the job name) select what runs.
 
 Every job is one ``python -m sb3_branching train ... --checkpoint-every N`` process (``--checkpoint-every``, default
@@ -83,8 +83,8 @@ ABLATION_MODELS = [
     ("bppo-default-network", "bppo", "default-network", False),
 ]
 #: stock PPO with this package's BranchingPolicy: the sb3_branching/hyperparams/ppo.yml entries (thesis network) on
-#: every task, one seed (two on navigation), and with the default network (``preset="sb3"``) on navigation, two seeds:
-#: issue 13's default-vs-thesis comparison for stock PPO at the campaign's budget
+#: every task, one seed (every seed on navigation), and with the default network (``preset="sb3"``) on navigation, every
+#: seed: issue 13's default-vs-thesis comparison for stock PPO (3 seeds) at the campaign's budget
 EXTRA_MODELS = [("ppo-branching", "ppo", None, False), ("ppo-default-network", "ppo", "default-network", False)]
 
 
@@ -165,7 +165,7 @@ def jobs(
         "main": [(task, m, seeds) for task in tasks for m in MAIN_MODELS],
         "reduced": [(task, m, ablation_seeds) for task in tasks for m in REDUCED_MODELS],
         "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS] if "nav" in tasks else [],
-        "extra": [("nav", m, ablation_seeds) for m in EXTRA_MODELS if "nav" in tasks]
+        "extra": [("nav", m, seeds) for m in EXTRA_MODELS if "nav" in tasks]
         + [(task, EXTRA_MODELS[0], seeds[:1]) for task in tasks if task != "nav"],
     }
     for section in sections:
