@@ -17,7 +17,7 @@ Tasks (``--tasks``, default ``nav chop``): ``nav`` = DoomNavigateDense-v0 (MineR
 DoomChop-v0 (MineRLTreechop: +1 per log after a run of hits on the tree), ``attack`` = DoomAttack-v0 (kept, not in the
 default campaign). Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO
 relaxed and A2C + BranchingPolicy), ``reduced`` (BPPO, BPPO_DEMO on the reduced action space), ``ablation`` (joint
-branch loss, fixed std, the default network instead of the thesis'; navigation) and ``extra`` (stock PPO +
+branch loss, fixed std, the default network instead of the thesis' (all seeds); navigation) and ``extra`` (stock PPO +
 BranchingPolicy with the thesis network, one seed per task, and on navigation all seeds and the default
 network, all seeds). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
 and ``--only`` (substring of the job name) select what runs.
@@ -86,6 +86,9 @@ ABLATION_MODELS = [
 #: every task, one seed (every seed on navigation), and with the default network (``preset="sb3"``) on navigation, every
 #: seed: issue 13's default-vs-thesis comparison for stock PPO (3 seeds) at the campaign's budget
 EXTRA_MODELS = [("ppo-branching", "ppo", None, False), ("ppo-default-network", "ppo", "default-network", False)]
+#: the ablation run at every seed rather than the ablation seeds: BPPO with the default network is also issue 13's
+#: default-vs-thesis comparison for BPPO (3 seeds, against the main BPPO runs)
+EVERY_SEED_ABLATIONS = {"bppo-default-network"}
 
 
 @dataclass
@@ -164,7 +167,9 @@ def jobs(
     plan = {
         "main": [(task, m, seeds) for task in tasks for m in MAIN_MODELS],
         "reduced": [(task, m, ablation_seeds) for task in tasks for m in REDUCED_MODELS],
-        "ablation": [("nav", m, ablation_seeds) for m in ABLATION_MODELS] if "nav" in tasks else [],
+        "ablation": [("nav", m, seeds if m[0] in EVERY_SEED_ABLATIONS else ablation_seeds) for m in ABLATION_MODELS]
+        if "nav" in tasks
+        else [],
         "extra": [("nav", m, seeds) for m in EXTRA_MODELS if "nav" in tasks]
         + [(task, EXTRA_MODELS[0], seeds[:1]) for task in tasks if task != "nav"],
     }
