@@ -131,3 +131,19 @@ def test_status_names_the_jobs_not_finished(tmp_path) -> None:
     )
     done = [job for job in job_list if job.name in ("nav-bppo-seed0", "nav-bdq-seed0")]
     assert experiments.campaign_status(done, str(tmp_path), 2).endswith(". Every job is finished.")
+
+
+def test_default_vs_thesis_comparisons_run_at_every_seed() -> None:
+    """Issue 13's pairs (stock PPO with either network, BPPO with the default network) get every campaign seed; the
+    other ablations and the reduced runs keep the ablation seeds."""
+    experiments = load_benchmark("experiments")
+    job_list = experiments.jobs(["main", "reduced", "ablation", "extra"], [0, 1, 2], 1000, [0, 1], ["nav", "chop"])
+    seeds: dict[str, set[int]] = {}
+    for job in job_list:
+        seeds.setdefault(f"{job.task}-{job.model}", set()).add(job.seed)
+    for name in ("nav-ppo-branching", "nav-ppo-default-network", "nav-bppo-default-network", "nav-bppo"):
+        assert seeds[name] == {0, 1, 2}, name
+    for name in ("nav-bppo-joint", "nav-bppo-fixed-std", "nav-bppo-reduced", "chop-bppo-demo-reduced"):
+        assert seeds[name] == {0, 1}, name
+    assert seeds["chop-ppo-branching"] == {0}
+    assert len(job_list) == 58
