@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - ent_coef
+    - 0.01
+  - - env_wrapper
+    - sb3_branching.HybridActionWrapper
+  - - gamma
+    - 0.99
+  - - monitor_kwargs
+    - dict(info_keywords=('is_success',))
+  - - n_envs
+    - 1
+  - - n_steps
+    - 16
+  - - n_timesteps
+    - 200000
+  - - policy
+    - sb3_branching.BranchingPolicy
+  - - policy_kwargs
+    - dict(preset='thesis')
