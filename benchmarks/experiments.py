@@ -17,7 +17,8 @@ Tasks (``--tasks``, default ``nav chop``): ``nav`` = DoomNavigateDense-v0 (MineR
 DoomChop-v0 (MineRLTreechop: +1 per log after a run of hits on the tree), ``attack`` = DoomAttack-v0 (kept, not in the
 default campaign). Jobs are grouped in sections: ``main`` (BPPO, BPPO_DEMO, BDQ, BDQ_DEMO and the stock references PPO
 relaxed and A2C + BranchingPolicy), ``reduced`` (BPPO, BPPO_DEMO on the reduced action space), ``ablation`` (joint
-branch loss, fixed std, the default network instead of the thesis' (all seeds); navigation) and ``extra`` (stock PPO +
+and summed branch losses beside the thesis' mean, a learned std, the default network instead of the thesis' (all
+seeds); navigation) and ``extra`` (stock PPO +
 BranchingPolicy with the thesis network, one seed per task, and on navigation all seeds and the default
 network, all seeds). ``--sections``, ``--tasks``, ``--seeds``, ``--steps`` (default 250,000 env steps per run)
 and ``--only`` (substring of the job name) select what runs.
@@ -27,8 +28,13 @@ Every job is one ``python -m sb3_branching train ... --checkpoint-every N`` proc
 ``<job>.log``. A finished job (``<job>.done``) is skipped; an interrupted one (killed, crashed, Ctrl-C) is resumed
 from its last checkpoint with ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo_resume`:
 same run folder, Monitor logs cut back to the checkpoint, step count and schedules continued, no second
-pretraining); one that died before its first checkpoint starts again. When a job finishes, its Monitor logs are
-gzip-compressed (``*.monitor.csv.gz``, which the report reads), so that the run folders can be committed, and its
+pretraining); one that died before its first checkpoint starts again. Beside its Monitor logs, the run folder
+``<root>/runs/<section>/<job>/<algo>/<env>_1/`` holds ``progress.csv``, the SB3 logger's records of the run (one row
+per dump: ``train/*`` losses, clip fraction, explained variance and the policy std per branch ``train/std/<branch>``,
+``rollout/*``, the demonstration variants' ``pretrain/*`` and ``bc/*`` losses; cut back to the checkpoint and continued
+on a resume), so that a run's training can be audited. When a job finishes, its Monitor logs and its progress log are
+gzip-compressed (``*.monitor.csv.gz``, ``progress.csv.gz``, which the report reads: training curves, and the std and
+BC-loss plots ``std_<env>.png``, ``bc_loss_<env>.png``), so that the run folders can be committed, and its
 training wall time (all segments) goes to ``<root>/jobs.csv``; a navigation run of the four thesis models is then
 tested on the dense and the sparse task (thesis Figure 4.9; deterministic and stochastic actions) at once, while its
 model zip is there (zips are not committed, so a checkout holds only the models trained in it; ``test`` runs the
@@ -79,7 +85,8 @@ MAIN_MODELS = [
 REDUCED_MODELS = [("bppo-reduced", "bppo", "reduced", False), ("bppo-demo-reduced", "bppo", "demo-reduced", True)]
 ABLATION_MODELS = [
     ("bppo-joint", "bppo", "joint", False),
-    ("bppo-fixed-std", "bppo", "fixed-std", False),
+    ("bppo-sum", "bppo", "sum", False),
+    ("bppo-learned-std", "bppo", "learned-std", False),
     ("bppo-default-network", "bppo", "default-network", False),
 ]
 #: stock PPO with this package's BranchingPolicy: the sb3_branching/hyperparams/ppo.yml entries (thesis network) on
@@ -232,7 +239,7 @@ RATES = {
 }
 RATES.update({"bppo-demo": RATES["bppo"] / 1.64, "bdq-demo": RATES["bdq"] / 1.5})
 RATES.update({"bppo-reduced": RATES["bppo"], "bppo-demo-reduced": RATES["bppo-demo"]})
-RATES.update({"bppo-joint": RATES["bppo"], "bppo-fixed-std": RATES["bppo"]})
+RATES.update({name: RATES["bppo"] for name in ("bppo-joint", "bppo-sum", "bppo-learned-std")})
 RATES.update({"ppo-default-network": RATES["bppo-default-network"]})
 #: finished jobs shorter than this are left out of the measured rates (their fixed costs dominate)
 MIN_MEASURED_STEPS = 50_000
@@ -285,11 +292,12 @@ def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, floa
     """
     Run one job: skipped when its ``.done`` marker exists, resumed from its checkpoint when it has one, else started
     (again: a start that died before its first checkpoint is removed first). A job that finished has its Monitor
-    logs compressed and its ``.done`` marker written, and, when :func:`tested`, is tested ``test_episodes`` episodes
+    logs and its progress log compressed (:func:`~sb3_branching.common.checkpoints.compress_run_logs`) and its
+    ``.done`` marker written, and, when :func:`tested`, is tested ``test_episodes`` episodes
     (:func:`test_commands`; while its model is still there). Returns (job, exit code, training wall seconds of all
     segments).
     """
-    from sb3_branching.common.checkpoints import compress_monitor_logs
+    from sb3_branching.common.checkpoints import compress_run_logs
 
     marker = _done_marker(job, root)
     if os.path.exists(marker):
@@ -317,7 +325,7 @@ def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, floa
         if job.checkpoint(root) is not None or not glob.glob(os.path.join(job.folder(root), job.algo, "*", "*.zip")):
             rc = 3  # (never: train exits 130 when it stops early and removes its checkpoint when it finishes)
         else:
-            compress_monitor_logs(job.folder(root))
+            compress_run_logs(job.folder(root))
             with open(marker, "w") as fh:
                 fh.write(f"{wall:.1f}\n")
     with open(os.path.join(root, "jobs.csv"), "a", newline="") as fh:

@@ -2,6 +2,12 @@
 The report of the thesis experiments (``python benchmarks/experiments.py report``): tables and plots of every finished
 job of a campaign root under the thesis' model names (:func:`sb3_branching.report.write_report`), the thesis' own
 Tables 4.1 / 4.2 and test successes (Figure 4.9) beside ours with the orderings compared, and the wall times.
+
+Besides the training curves from the Monitor logs, each group's folder gets, from the runs' progress logs
+(``progress.csv.gz``: the SB3 logger's records, committed with the runs since issue 30), ``std_<env>.png``, the
+policy std per continuous branch (``train/std/<branch>``, or the mean ``train/std`` of older logs), and
+``bc_loss_<env>.png``, the demonstration variants' ``pretrain/loss`` and ``bc/loss``, per model, mean over seeds.
+Runs without a progress log (the campaign's earlier runs) are left out of those two plots.
 """
 
 from __future__ import annotations
@@ -24,7 +30,9 @@ THESIS_NAMES = {
     "bppo-reduced": "BPPO",
     "bppo-demo-reduced": "BPPO_DEMO",
     "bppo-joint": "BPPO (joint loss)",
-    "bppo-fixed-std": "BPPO (fixed std)",
+    "bppo-sum": "BPPO (sum loss)",
+    "bppo-learned-std": "BPPO (learned std)",
+    "bppo-fixed-std": "BPPO (fixed std)",  # run with the entries before issue 30 (not rerun)
     "bppo-default-network": "BPPO (default network)",
     "ppo-branching": "PPO",
     "ppo-default-network": "PPO (default network)",

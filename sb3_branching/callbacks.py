@@ -31,8 +31,9 @@ class LearnFromDemonstrations(CallbackList):
       which ends the entry's ``learning_starts`` warm-up (the pretrained network acts from the first env step);
       ``every_episodes`` must be 0 (the DQfD loss weights are BDQ keyword arguments of the entry);
     * actor-critic models (:class:`~sb3_branching.BPPO`, stock PPO/A2C with ``BranchingPolicy``):
-      ``model.pretrain(demos, gradient_steps=pretrain_steps, batch_size=batch_size)`` (behaviour cloning; skipped
-      when ``pretrain_steps`` is 0), then, when ``every_episodes > 0``, an
+      ``model.pretrain(demos, gradient_steps=pretrain_steps, batch_size=batch_size, fit_value=fit_value)``
+      (behaviour cloning, and with ``fit_value`` the critic fitted on the demonstrations' discounted returns, the
+      BC -> RL handover; skipped when ``pretrain_steps`` is 0), then, when ``every_episodes > 0``, an
       :class:`~sb3_branching.InterleavedBC` child callback (thesis: c=2, m=500).
 
     This is a :class:`~stable_baselines3.common.callbacks.CallbackList` that starts empty and gets its children
@@ -46,6 +47,7 @@ class LearnFromDemonstrations(CallbackList):
               pretrain_steps: 50000   # M
               every_episodes: 2       # c
               gradient_steps: 500     # m
+              fit_value: true         # pretraining also fits the critic (not in the thesis)
 
     :param data_dir: the dataset root (``None``: ``$MINERL_DATA_ROOT``)
     :param env_name: the dataset's env folder (``None``: the training env's id without the ``sb3_branching/`` prefix)
@@ -53,6 +55,8 @@ class LearnFromDemonstrations(CallbackList):
     :param batch_size: minibatch size of the supervised steps
     :param every_episodes: ``c``: supervised phase after every ``c`` finished episodes (0: no interleaving)
     :param gradient_steps: ``m``: gradient steps of each supervised phase
+    :param fit_value: actor-critic models: pretraining also fits the critic on the demonstrations' discounted
+        returns (``BPPO.pretrain(fit_value=...)``); ignored by DQfD models
     :param load_kwargs: passed to ``load_demonstrations`` (``max_streams``, ``only_successful``, ``frame_skip``, ...)
     :param verbose: verbosity
     :raises ValueError: for a negative count
@@ -66,6 +70,7 @@ class LearnFromDemonstrations(CallbackList):
         batch_size: int = 32,
         every_episodes: int = 2,
         gradient_steps: int = 500,
+        fit_value: bool = True,
         load_kwargs: dict[str, Any] | None = None,
         verbose: int = 1,
     ):
@@ -81,6 +86,7 @@ class LearnFromDemonstrations(CallbackList):
         self.batch_size = int(batch_size)
         self.every_episodes = int(every_episodes)
         self.gradient_steps = int(gradient_steps)
+        self.fit_value = bool(fit_value)
         self.load_kwargs = dict(load_kwargs or {})
         self.demonstrations: Any = None
 
@@ -156,7 +162,12 @@ class LearnFromDemonstrations(CallbackList):
                 model.pretrain(gradient_steps=self.pretrain_steps, batch_size=self.batch_size)
         else:
             if self.pretrain_steps > 0:
-                model.pretrain(self.demonstrations, gradient_steps=self.pretrain_steps, batch_size=self.batch_size)
+                model.pretrain(
+                    self.demonstrations,
+                    gradient_steps=self.pretrain_steps,
+                    batch_size=self.batch_size,
+                    fit_value=self.fit_value,
+                )
             if self.interleaves:
                 self._add_child(
                     InterleavedBC(

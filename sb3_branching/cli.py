@@ -19,6 +19,10 @@ test episodes, thesis-style tables and plots, and videos. rl-zoo3 is extended on
   - ``--vec-env {dummy,subproc,ray}``, ``--n-envs N``, and for ``ray`` ``--envs-per-actor N``,
     ``--ray-address ADDRESS``, ``--ray-kwargs KEY:VALUE ...`` (and the entry's ``ray_vec_env_kwargs``): the VecEnv
     class the envs are built with (:mod:`sb3_branching.zoo_vec_env`).
+  - ``--checkpoint-every N``, ``--resume RUN_DIR``: resumable runs (:mod:`sb3_branching.zoo_resume`).
+
+  Every run also writes its SB3 logger records (``train/*``, ``rollout/*``, ``pretrain/*``, ``bc/*``, ...) to
+  ``progress.csv`` in its run folder ``<-f>/<algo>/<env>_<n>/``, beside its Monitor logs and final model.
 
 * ``enjoy``: loads a trained run (``get_model_path``), builds its test env (``create_test_env`` with the saved
   config) and plays ``--episodes N`` episodes (or ``-n`` steps), logging each finished test episode in SB3's

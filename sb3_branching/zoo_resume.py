@@ -24,8 +24,22 @@ start (read again from the same files):
   demonstrations are loaded again (DQfD: back into the replay buffer with fresh priorities; interleaved BC: its
   episode count and its optimizer start again);
 * a resumed segment ``k`` seeds the RNGs and envs with ``seed + 100003 * k`` (not the run's first episodes again);
+* the progress log ``progress.csv`` (below) is cut back to the checkpoint: the rows after its ``num_timesteps``
+  (``time/total_timesteps``) are removed, the rows before it (the pretraining's, without ``time/total_timesteps``,
+  included) stay, and the resumed segment appends its rows to the same file (a key new in the segment becomes a new
+  column, empty in the earlier rows). The records of the update just before the checkpoint are lost with the
+  killed process (SB3 dumps them with the next row), so an on-policy run's first row after the resume has no
+  ``train/*`` values;
 * ``config.yml``, ``args.yml`` and ``command.txt`` stay those of the start. ``--eval-freq``'s ``evaluations.npz`` and
   ``best_model.zip`` and ``--save-freq``'s counters start again with the segment.
+
+**Progress log.** Every run that ``train`` hands to rl-zoo3 with one run folder (not ``-optimize``, whose trials
+have none, nor ``--uuid``, whose folder name rl-zoo3 draws at random), checkpointed or not, writes its SB3 logger
+records to ``progress.csv`` in the run folder, beside the Monitor logs and the final model zip
+(:class:`~sb3_branching.common.progress_log.ProgressLog`: one row per ``logger.dump``, the demonstration
+pretraining's ``pretrain/*`` rows first, then ``time/*``, ``rollout/*``, ``train/*`` and interleaved BC's ``bc/*``),
+on top of the console output. Its algorithm reaches rl-zoo3 as a subclass whose ``learn`` adds that callback
+(:func:`progress_logging_algorithm`, for the run only, as the checkpoints' subclass does).
 """
 
 from __future__ import annotations
@@ -47,10 +61,12 @@ from sb3_branching.common.checkpoints import (
     TrainingCheckpoints,
     check_monitor_logs,
     cut_monitor_logs,
+    cut_progress_log,
     read_checkpoint,
     remove_checkpoints,
     write_checkpoint,
 )
+from sb3_branching.common.progress_log import PROGRESS_FILE, ProgressLog
 from sb3_branching.zoo import CLIError
 
 __all__ = [
@@ -59,11 +75,13 @@ __all__ = [
     "checkpointing_algorithm",
     "finish_run",
     "prepare_resume",
+    "progress_logging_algorithm",
     "resume_run",
     "resume_state",
     "run_dir_of",
     "segment_seed",
     "zoo_checkpoints",
+    "zoo_progress_log",
 ]
 
 #: a resumed segment ``k`` is seeded with ``seed + SEED_STRIDE * k``
@@ -122,6 +140,46 @@ def segment_seed(seed: int, segment: int) -> int:
     return (int(seed) + SEED_STRIDE * int(segment)) % 2**32
 
 
+def _check_run_folder(run_dir: str, env_name: str, flag: str) -> None:
+    """:raises CLIError: when rl-zoo3 did not create the run folder it was expected to (``config.yml`` missing)"""
+    if not os.path.isfile(os.path.join(run_dir, env_name, "config.yml")):
+        raise CLIError(
+            f"{flag}: rl-zoo3 did not create the expected run folder {run_dir} (another run started in the same -f "
+            "folder at the same time?)"
+        )
+
+
+def _renamed_like(cls: type[BaseAlgorithm], base: type[BaseAlgorithm]) -> type[BaseAlgorithm]:
+    cls.__name__ = base.__name__
+    cls.__qualname__ = base.__qualname__
+    cls.__doc__ = base.__doc__
+    return cls
+
+
+def _callback_list(callback: Any) -> list[Any]:
+    return [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+
+
+def progress_logging_algorithm(base: type[BaseAlgorithm], run_dir: str, env_name: str) -> type[BaseAlgorithm]:
+    """
+    ``base`` with a ``learn`` that writes the logger records to ``<run_dir>/progress.csv``
+    (:class:`~sb3_branching.common.progress_log.ProgressLog`, the first callback, so that it logs what the
+    others log at the start of training).
+
+    :param base: the algorithm class rl-zoo3 would build (``rl_zoo3.ALGOS[algo]``)
+    :param run_dir: the run folder rl-zoo3 creates
+    :param env_name: rl-zoo3's name of the env (the folder of ``config.yml`` in ``run_dir``)
+    :return: the subclass (same name; its zips are ``base``'s)
+    """
+
+    class ProgressLogging(base):  # type: ignore[valid-type, misc]
+        def learn(self, total_timesteps: int, callback: Any = None, **kwargs: Any) -> Any:
+            _check_run_folder(run_dir, env_name, f"train ({PROGRESS_FILE})")
+            return super().learn(total_timesteps, callback=[ProgressLog(run_dir), *_callback_list(callback)], **kwargs)
+
+    return _renamed_like(ProgressLogging, base)
+
+
 def checkpointing_algorithm(base: type[BaseAlgorithm], plan: CheckpointPlan) -> type[BaseAlgorithm]:
     """
     ``base`` with a ``learn`` that writes the checkpoints of ``plan`` (and, for a resumed run, continues the step count
@@ -134,15 +192,11 @@ def checkpointing_algorithm(base: type[BaseAlgorithm], plan: CheckpointPlan) -> 
 
     class Checkpointing(base):  # type: ignore[valid-type, misc]
         def learn(self, total_timesteps: int, callback: Any = None, **kwargs: Any) -> Any:
-            if not os.path.isfile(os.path.join(plan.run_dir, plan.env_name, "config.yml")):
-                raise CLIError(
-                    f"--checkpoint-every: rl-zoo3 did not create the expected run folder {plan.run_dir} (another run "
-                    "started in the same -f folder at the same time?)"
-                )
+            _check_run_folder(plan.run_dir, plan.env_name, "--checkpoint-every")
             if plan.resumed:
                 total_timesteps = max(int(total_timesteps) - self.num_timesteps, 0)  # SB3 adds num_timesteps back
                 kwargs["reset_num_timesteps"] = False
-            callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+            callbacks = _callback_list(callback)
             try:
                 result = super().learn(total_timesteps, callback=[*callbacks, plan.callback()], **kwargs)
             except KeyboardInterrupt:
@@ -159,32 +213,50 @@ def checkpointing_algorithm(base: type[BaseAlgorithm], plan: CheckpointPlan) -> 
                 kwargs = {k: v for k, v in kwargs.items() if k in ("seed", "tensorboard_log", "verbose", "force_reset")}
             return super().load(path, env=env, device=device, **kwargs)
 
-    Checkpointing.__name__ = base.__name__
-    Checkpointing.__qualname__ = base.__qualname__
-    Checkpointing.__doc__ = base.__doc__
-    return Checkpointing
+    return _renamed_like(Checkpointing, base)
 
 
 @contextlib.contextmanager
-def zoo_checkpoints(algo: str, plan: CheckpointPlan) -> Iterator[None]:
-    """
-    Let rl-zoo3 build ``algo`` as :func:`checkpointing_algorithm` for the duration of the block (``rl_zoo3.ALGOS``
-    is restored afterwards).
-
-    :param algo: the ``--algo`` name
-    :param plan: the run's checkpoints
-    """
+def _zoo_algorithm(algo: str, wrap: Any) -> Iterator[None]:
+    """``rl_zoo3.ALGOS[algo]`` replaced by ``wrap(ALGOS[algo])`` for the duration of the block (restored afterwards)."""
     import rl_zoo3
 
     from sb3_branching.zoo import register_algorithms
 
     register_algorithms()
     saved = rl_zoo3.ALGOS[algo]
-    rl_zoo3.ALGOS[algo] = checkpointing_algorithm(saved, plan)
+    rl_zoo3.ALGOS[algo] = wrap(saved)
     try:
         yield
     finally:
         rl_zoo3.ALGOS[algo] = saved
+
+
+def zoo_checkpoints(algo: str, plan: CheckpointPlan) -> contextlib.AbstractContextManager[None]:
+    """
+    Let rl-zoo3 build ``algo`` as :func:`checkpointing_algorithm` of :func:`progress_logging_algorithm` for the
+    duration of the block (``rl_zoo3.ALGOS`` is restored afterwards): a checkpointed run also writes its progress log.
+
+    :param algo: the ``--algo`` name
+    :param plan: the run's checkpoints
+    :return: the context manager
+    """
+    return _zoo_algorithm(
+        algo, lambda base: checkpointing_algorithm(progress_logging_algorithm(base, plan.run_dir, plan.env_name), plan)
+    )
+
+
+def zoo_progress_log(algo: str, run_dir: str, env_name: str) -> contextlib.AbstractContextManager[None]:
+    """
+    Let rl-zoo3 build ``algo`` as :func:`progress_logging_algorithm` for the duration of the block (``rl_zoo3.ALGOS``
+    is restored afterwards).
+
+    :param algo: the ``--algo`` name
+    :param run_dir: the run folder rl-zoo3 is about to create (:func:`run_dir_of`)
+    :param env_name: rl-zoo3's name of the env
+    :return: the context manager
+    """
+    return _zoo_algorithm(algo, lambda base: progress_logging_algorithm(base, run_dir, env_name))
 
 
 def run_dir_of(log_folder: str, algo: str, env_id: str) -> tuple[str, str]:
@@ -255,13 +327,15 @@ def resume_state(run_dir: str) -> dict[str, Any]:
 def prepare_resume(run_dir: str, state: dict[str, Any]) -> dict[str, Any]:
     """
     Make ``run_dir`` ready to go on from its checkpoint: its Monitor logs cut back to the checkpoint (the current
-    segment's ``<rank>.monitor.csv`` renamed ``<rank>.s<k>.monitor.csv``), the state moved to segment ``k + 1``.
-    Every log is checked before anything is changed; safe to repeat after a crash at any point.
+    segment's ``<rank>.monitor.csv`` renamed ``<rank>.s<k>.monitor.csv``), its ``progress.csv`` cut back to the
+    checkpoint's ``num_timesteps``, the state moved to segment ``k + 1``. Every log is checked before anything is
+    changed; safe to repeat after a crash at any point.
 
     :param run_dir: the run folder
     :param state: its checkpoint state (:func:`resume_state`)
     :return: the new state (its ``segment`` is the resumed segment's)
-    :raises CLIError: for Monitor logs that do not match the checkpoint (missing or shorter); nothing is changed then
+    :raises CLIError: for Monitor logs that do not match the checkpoint (missing or shorter) or a progress log that is
+        no CSV table; nothing is changed then
     """
     segment = int(state.get("segment", 0))
     sizes: dict[str, int] = {}  # the logs after the renames
@@ -279,6 +353,7 @@ def prepare_resume(run_dir: str, state: dict[str, Any]) -> dict[str, Any]:
         sizes[rotated or name] = size
     try:
         check_monitor_logs(run_dir, present)
+        cut_progress_log(os.path.join(run_dir, PROGRESS_FILE), int(state["num_timesteps"]))  # checked, then replaced
     except CheckpointError as exc:
         raise CLIError(f"--resume {run_dir}: {exc}") from None
     for current, target, size in renames:

@@ -1,8 +1,8 @@
 """
 ``python -m sb3_branching train``: rl-zoo3's ``train`` with this package's algorithms, its hyperparameter entries
-checked before anything is created, ``--variant``/``--demos``, the VecEnv flags (:mod:`sb3_branching.zoo_vec_env`)
-and ``--checkpoint-every``/``--resume`` (:mod:`sb3_branching.zoo_resume`). The command line is described in
-:mod:`sb3_branching.cli`.
+checked before anything is created, ``--variant``/``--demos``, the VecEnv flags (:mod:`sb3_branching.zoo_vec_env`),
+``--checkpoint-every``/``--resume`` and the run's ``progress.csv`` (:mod:`sb3_branching.zoo_resume`). The command
+line is described in :mod:`sb3_branching.cli`.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from sb3_branching.zoo_resume import (
     resume_state,
     run_dir_of,
     zoo_checkpoints,
+    zoo_progress_log,
 )
 from sb3_branching.zoo_vec_env import (
     RAY_ENTRY_KEY,
@@ -179,6 +180,19 @@ def _checkpoint_plan(argv: Sequence[str], setup: _TrainSetup, every: int) -> Che
     return CheckpointPlan(run_dir, every, _saved_argv(argv), env_name, verbose=zoo.verbose)
 
 
+def _run_logs(zoo: argparse.Namespace, plan: CheckpointPlan | None) -> contextlib.AbstractContextManager[None]:
+    """
+    The checkpoints of ``plan`` and the progress log of the run rl-zoo3 is about to create (``<run>/progress.csv``);
+    nothing for ``-optimize`` (its trials have no run folder) or ``--uuid`` (rl-zoo3 draws the folder's name).
+    """
+    if plan is not None:
+        return zoo_checkpoints(zoo.algo, plan)
+    if zoo.optimize or zoo.uuid:
+        return contextlib.nullcontext()
+    run_dir, env_name = run_dir_of(zoo.log_folder, zoo.algo, zoo.env)
+    return zoo_progress_log(zoo.algo, run_dir, env_name)
+
+
 def _resume(run_dir: str) -> None:
     """``train --resume RUN_DIR``: the run's start flags from its checkpoint, its entry without pretraining."""
     state = resume_state(run_dir)
@@ -222,7 +236,9 @@ def train(argv: Sequence[str] | None = None) -> None:
             "  --checkpoint-every N  checkpoint every N env steps into the run folder (model, replay buffer,\n"
             "                   VecNormalize, Monitor log sizes); removed when the run finishes\n"
             "  --resume RUN_DIR continue that run from its last checkpoint, in its folder, with its flags\n"
-            "                   (alone: python -m sb3_branching train --resume logs/bppo/ENV_1)\n\n"
+            "                   (alone: python -m sb3_branching train --resume logs/bppo/ENV_1)\n"
+            "  (every run also writes its logger records to progress.csv in the run folder; not with -optimize or\n"
+            "  --uuid)\n\n"
             "rl-zoo3 flags:"
         )
         _run_zoo_train(["--help"])
@@ -236,7 +252,7 @@ def train(argv: Sequence[str] | None = None) -> None:
     setup = _setup_train(extra, rest)
     plan = None if extra.checkpoint_every is None else _checkpoint_plan(argv, setup, extra.checkpoint_every)
     try:
-        with zoo_vec_env(setup.choice), zoo_checkpoints(setup.zoo.algo, plan) if plan else contextlib.nullcontext():
+        with zoo_vec_env(setup.choice), _run_logs(setup.zoo, plan):
             _run_zoo_train(setup.forwarded)
     finally:
         if setup.tmp is not None:

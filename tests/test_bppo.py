@@ -102,7 +102,7 @@ def test_old_branch_log_probs_are_stored_and_logged():
         assert f"train/entropy/{name}" in values
     # categorical over 3 buttons starts near log(3)
     assert values["train/entropy/button"] == pytest.approx(np.log(3), abs=0.05)
-    assert "train/branch_clip_fraction" in values and "train/approx_kl" in values and "train/std" in values
+    assert "train/branch_clip_fraction" in values and "train/approx_kl" in values and "train/std/" in " ".join(values)
 
 
 # --- segmented advantages (thesis 4.2.4) ----------------------------------------------------------------------
@@ -245,7 +245,7 @@ def test_dict_action_env_is_wrapped_automatically():
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="branch_loss"):
-        BPPO("MlpPolicy", make_toy(), branch_loss="sum")
+        BPPO("MlpPolicy", make_toy(), branch_loss="product")
     with pytest.raises(TypeError, match="BranchingPolicy"):
         BPPO(ActorCriticPolicy, make_toy(), n_steps=16, batch_size=16)
     with pytest.raises(ValueError, match="BranchRolloutBuffer"):

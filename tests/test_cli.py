@@ -406,7 +406,7 @@ def test_resolve_puts_demos_into_the_callback(tmp_path) -> None:
     key, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo", demos=str(tmp_path))
     assert key == f"{DOOM}:demo"
     (kwargs,) = zoo.demo_callback_kwargs(entry)
-    assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] > 0 and kwargs["every_episodes"] == 8
+    assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] == 50_000 and kwargs["every_episodes"] == 2
     # the file itself is not modified, and the plain entry has no callback
     _, plain = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM)
     assert "callback" not in plain

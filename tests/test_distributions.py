@@ -140,3 +140,53 @@ def test_nvec_is_validated(nvec, match):
 def test_n_continuous_is_validated(n_continuous):
     with pytest.raises(ValueError, match="n_continuous must be a non-negative int"):
         HybridDistribution([2], n_continuous)
+
+
+# --- bounded learned std (issue 30: the learned-std ablation) -------------------------------------------------
+
+
+def test_bounded_log_std_maps_the_parameter_into_the_bounds():
+    low, high = math.log(0.01), math.log(0.5)
+    dist = HybridDistribution([2], 2, log_std_bounds=(low, high))
+    _, raw = dist.proba_distribution_net(latent_dim=4, log_std_init=math.log(0.1))
+    # the parameter starts at the pre-image of log(0.1): sigmoid(raw) = (log 0.1 - low) / (high - low)
+    dist.proba_distribution(th.zeros(3, 4), raw)
+    np.testing.assert_allclose(dist.std.detach().numpy(), [0.1, 0.1], rtol=1e-5)
+    expected = (math.log(0.1) - low) / (high - low)
+    np.testing.assert_allclose(th.sigmoid(raw).detach().numpy(), [expected] * 2, rtol=1e-5)
+    # far out, the std stays inside the bounds and the gradient does not vanish as a clamp's would
+    extreme = th.tensor([-50.0, 8.0], requires_grad=True)
+    dist.proba_distribution(th.zeros(3, 4), extreme)
+    std = dist.std.detach().numpy()
+    assert 0.01 <= std[0] < 0.0101 and 0.49 < std[1] <= 0.5
+    dist.branch_log_prob(th.zeros(3, 3)).sum().backward()
+    assert extreme.grad is not None and float(extreme.grad[1].abs()) > 0
+
+
+def test_bounded_log_std_is_refused_with_a_fixed_std_and_for_bad_bounds():
+    with pytest.raises(ValueError, match="pass either fixed_std or log_std_bounds"):
+        HybridDistribution([2], 1, fixed_std=0.1, log_std_bounds=(-3.0, 0.0))
+    with pytest.raises(ValueError, match=r"log_std_bounds must be two finite numbers \(low, high\) with low < high"):
+        HybridDistribution([2], 1, log_std_bounds=(0.0, -1.0))
+    with pytest.raises(ValueError, match=r"log_std_init=0.5 must lie strictly inside log_std_bounds=\(-3.0, 0.0\)"):
+        HybridDistribution([2], 1, log_std_bounds=(-3.0, 0.0)).proba_distribution_net(4, log_std_init=0.5)
+
+
+def test_policy_with_bounded_std_reports_it_and_saves_the_bounds(tmp_path):
+    from stable_baselines3 import PPO
+    from toy_helpers import make_toy
+
+    from sb3_branching import BranchingPolicy
+
+    kwargs = dict(log_std_init=math.log(0.1), log_std_bounds=(math.log(0.01), math.log(0.5)))
+    model = PPO(BranchingPolicy, make_toy(), n_steps=16, batch_size=16, policy_kwargs=kwargs)
+    np.testing.assert_allclose(model.policy.branch_std().numpy(), [0.1], rtol=1e-5)
+    with th.no_grad():
+        model.policy.log_std.fill_(100.0)  # pushed far past the upper bound
+    np.testing.assert_allclose(model.policy.branch_std().numpy(), [0.5], rtol=1e-5)
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip")
+    assert loaded.policy.log_std_bounds == pytest.approx((math.log(0.01), math.log(0.5)))
+    np.testing.assert_allclose(loaded.policy.branch_std().numpy(), [0.5], rtol=1e-5)
+    fixed = PPO(BranchingPolicy, make_toy(), n_steps=16, batch_size=16, policy_kwargs=dict(fixed_std=0.1))
+    np.testing.assert_allclose(fixed.policy.branch_std().numpy(), [0.1], rtol=1e-6)

@@ -1,7 +1,7 @@
 """
 The campaign driver ``benchmarks/experiments.py`` with real processes: a job killed by a signal resumes from its
-checkpoint, a finished navigation run is tested at once on the dense and the sparse task, and a run whose model is
-gone is reported as untestable.
+checkpoint (its Monitor and progress logs compressed when it finishes), a finished navigation run is tested at once
+on the dense and the sparse task, and a run whose model is gone is reported as untestable.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 from script_helpers import BENCHMARKS, load_benchmark
 
-from sb3_branching.report import load_episodes
+from sb3_branching.report import load_episodes, read_progress_log
 
 pytest.importorskip("vizdoom")
-STEPS, EVERY = 3072, 1024  # BPPO's Doom entry: rollouts of 8 envs x 128 steps
+STEPS, EVERY = 3072, 1024  # BPPO's Doom entry: rollouts of 1 env x 1024 steps
 JOB = ["--sections", "main", "--tasks", "nav", "--seeds", "0", "--only", "nav-bppo-seed", "--steps", str(STEPS)]
 
 
@@ -71,10 +71,14 @@ def test_a_killed_job_resumes_and_a_finished_navigation_run_is_tested(tmp_path) 
     (run,) = glob.glob(str(job_dir / "bppo" / "*"))
     # resumed, not restarted: the first segment's logs are kept (<rank>.s0) beside the second's, all compressed, and
     # no checkpoint is left
-    assert len(glob.glob(os.path.join(run, "*.s0.monitor.csv.gz"))) == 8, os.listdir(run)
+    assert len(glob.glob(os.path.join(run, "*.s0.monitor.csv.gz"))) == 1, os.listdir(run)  # the entry runs one env
     assert os.path.isfile(os.path.join(run, "0.monitor.csv.gz")), os.listdir(run)
     assert not glob.glob(os.path.join(run, "*.monitor.csv")) and not glob.glob(os.path.join(run, "checkpoint*"))
     assert load_episodes(run)["l"].sum() <= STEPS  # no episode logged twice
+    # the run's logger records, one file over both segments, compressed too
+    assert os.path.isfile(os.path.join(run, "progress.csv.gz")) and not os.path.exists(os.path.join(run, "progress.csv"))
+    steps = read_progress_log(os.path.join(run, "progress.csv.gz"))["time/total_timesteps"]
+    assert steps.is_unique and steps.is_monotonic_increasing and steps.iloc[-1] == STEPS
     rows = (root / "jobs.csv").read_text().splitlines()
     assert len(rows) == 1 and rows[0].startswith("main,nav-bppo-seed0,bppo,,0,3072,0,"), rows
     # tested on the dense training task and on the sparse one, deterministic and stochastic, 2 episodes each, logs
@@ -143,7 +147,7 @@ def test_default_vs_thesis_comparisons_run_at_every_seed() -> None:
         seeds.setdefault(f"{job.task}-{job.model}", set()).add(job.seed)
     for name in ("nav-ppo-branching", "nav-ppo-default-network", "nav-bppo-default-network", "nav-bppo"):
         assert seeds[name] == {0, 1, 2}, name
-    for name in ("nav-bppo-joint", "nav-bppo-fixed-std", "nav-bppo-reduced", "chop-bppo-demo-reduced"):
+    for name in ("nav-bppo-joint", "nav-bppo-sum", "nav-bppo-learned-std", "nav-bppo-reduced", "chop-bppo-demo-reduced"):
         assert seeds[name] == {0, 1}, name
     assert seeds["chop-ppo-branching"] == {0}
-    assert len(job_list) == 58
+    assert len(job_list) == 60

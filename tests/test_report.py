@@ -16,7 +16,7 @@ from script_helpers import load_benchmark
 from stable_baselines3.common.monitor import LoadMonitorResultsError, ResultsWriter, load_results
 
 from sb3_branching import report as rp
-from sb3_branching.report.plots import smoothed_curve
+from sb3_branching.report.plots import progress_curve, smoothed_curve
 
 ENV = "sb3_branching/DoomNavigateDense-v0"
 SLUG = ENV.replace("/", "-")
@@ -327,6 +327,82 @@ def test_write_report_files_and_plots(logs, tmp_path) -> None:
     assert set(summary["phase"]) == {"train", "test:DoomNavigateDense-v0", "test:DoomNavigateDense-v0-dense=False"}
     assert set(summary["label"]) == {"BDQ", "BPPO", "BPPO_DEMO", "BPPO_DEMO (reduced)"}
     assert result["failed"] == [] and "Failed" not in (tmp_path / "report" / "summary.md").read_text()
+
+
+# --- the runs' progress logs: policy std and losses on the demonstrations -------------------------------------------
+def _progress_log(run: str, rows: list[dict]) -> None:
+    """A progress log as ``python -m sb3_branching train`` writes it (SB3's logger, CSV output), compressed as a
+    finished campaign run's."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_branching.common.checkpoints import compress_run_logs
+
+    logger = configure(run, ["csv"])
+    for row in rows:
+        for key, value in row.items():
+            logger.record(key, value)
+        logger.dump()
+    logger.close()
+    compress_run_logs(run, recursive=False)
+    assert os.path.isfile(os.path.join(run, "progress.csv.gz")) and not os.path.exists(os.path.join(run, "progress.csv"))
+
+
+def _training_rows(std: float, per_branch: bool = True, bc: bool = False) -> list[dict]:
+    rows = []
+    for i, t in enumerate(range(256, 3001, 256)):
+        row = {"time/total_timesteps": t, "train/loss": 1.0 / (i + 1), "train/clip_fraction": 0.1}
+        stds = {"train/std/steer[0]": std * 0.9**i, "train/std/steer[1]": std * 0.8**i}
+        row.update(stds if per_branch else {"train/std": float(np.mean(list(stds.values())))})
+        if bc and i % 3 == 2:
+            row.update({"bc/loss": 0.5 * 0.9**i, "bc/phases": i // 3 + 1})
+        rows.append(row)
+    return rows
+
+
+def test_report_plots_policy_std_and_bc_losses_from_compressed_progress_logs(logs, tmp_path) -> None:
+    """BPPO and BPPO_DEMO runs with progress logs (two seeds each), BDQ and the reduced runs without (skipped
+    silently): ``std_<env>.png`` and ``bc_loss_<env>.png`` beside the training curves."""
+    for n, seed in ((1, 0), (3, 1)):
+        _progress_log(os.path.join(logs, "bppo", f"{SLUG}_{n}"), _training_rows(1.0 + 0.1 * seed))
+    for n, seed in ((2, 0), (4, 1)):
+        pretrain = [{"pretrain/loss": 2.0 / step, "pretrain/gradient_steps": 100 * step} for step in range(1, 6)]
+        _progress_log(os.path.join(logs, "bppo", f"{SLUG}_{n}"), pretrain + _training_rows(0.5 + 0.1 * seed, bc=True))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the runs without a progress log are no problem
+        result = rp.write_report([logs], str(tmp_path / "report"), smooth=20, labels=THESIS)
+    names = sorted(os.path.basename(f) for f in result["files"])
+    assert f"std_{SLUG}.png" in names and f"bc_loss_{SLUG}.png" in names
+    for f in result["files"]:
+        if f.endswith(".png"):
+            _image_ok(f)
+    by_label = {run.label: run for run in result["runs"] if run.progress is not None}
+    assert sorted(by_label) == ["BPPO", "BPPO_DEMO"]  # BDQ, BPPO_DEMO (reduced): no progress log
+    demo = by_label["BPPO_DEMO"].progress
+    assert demo["pretrain/loss"].notna().sum() == 5 and demo["bc/loss"].notna().sum() == 3
+    # the curves the plots average: the rows that logged both keys, in logging order
+    x, y = progress_curve(demo, "time/total_timesteps", "bc/loss")
+    assert x.tolist() == [768, 1536, 2304] and y == pytest.approx([0.5 * 0.9**i for i in (2, 5, 8)])
+    assert progress_curve(demo, "pretrain/gradient_steps", "pretrain/loss")[0].tolist() == [100, 200, 300, 400, 500]
+    assert progress_curve(demo, "time/total_timesteps", "pretrain/loss") is None  # (pretraining rows have no env steps)
+
+
+def test_policy_std_plot_takes_the_mean_std_of_older_logs_and_skips_runs_without(tmp_path) -> None:
+    root = str(tmp_path / "logs")
+    rng = np.random.default_rng(0)
+    old = _zoo_run(root, "bppo", 1, 0, rng.normal(10, 1, 40))
+    _progress_log(old, _training_rows(1.0, per_branch=False))  # train/std only (before the per-branch keys)
+    _zoo_run(root, "bdq", 1, 0, rng.normal(10, 1, 40))  # no progress log at all
+    runs = rp.find_runs([root])
+    assert [run.progress is None for run in runs] == [True, False]  # BDQ, BPPO
+    assert rp.plot_policy_std(runs, str(tmp_path / "std.png")) == str(tmp_path / "std.png")
+    _image_ok(str(tmp_path / "std.png"))
+    assert rp.plot_bc_losses(runs, str(tmp_path / "bc.png")) is None and not (tmp_path / "bc.png").exists()
+    assert rp.plot_policy_std(runs[:1], str(tmp_path / "none.png")) is None
+    with open(os.path.join(old, "progress.csv.gz"), "r+b") as fh:
+        fh.truncate(20)  # a damaged log: named, left out of the plots
+    with pytest.warns(UserWarning, match=r"progress\.csv\.gz: not a complete gzip file .*; not plotted"):
+        runs = rp.find_runs([root])
+    assert [run.progress for run in runs] == [None, None] and len(runs[1].episodes) == 40
 
 
 # --- failed runs and bad files in a report -------------------------------------------------------------------------

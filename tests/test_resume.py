@@ -1,7 +1,7 @@
 """
 ``python -m sb3_branching train --checkpoint-every N`` and ``--resume RUN_DIR``: real training processes killed with
-``SIGKILL`` after a checkpoint and resumed (no mocks), the Monitor logs cut back to the checkpoint, and the
-compressed logs of finished runs read by the report.
+``SIGKILL`` after a checkpoint and resumed (no mocks), the Monitor logs and the progress log cut back to the
+checkpoint, and the compressed logs of finished runs read by the report.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -31,7 +32,8 @@ from sb3_branching.common.checkpoints import (
     monitor_sizes,
     read_checkpoint,
 )
-from sb3_branching.report import load_episodes
+from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
+from sb3_branching.report import ProgressLogError, load_episodes, read_progress_log
 
 TOY = "sb3_branching/HybridTarget-v0"
 PIXELS = "sb3_branching/HybridTargetPixels-v0"
@@ -44,9 +46,21 @@ def _train(cwd, args: list[str], log: str) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=cwd, stdout=open(os.path.join(cwd, log), "w"), stderr=subprocess.STDOUT, env=ENV)
 
 
-def _kill_after_checkpoint(proc: subprocess.Popen, run_dir: str, after: int = 0, timeout: float = 120.0) -> dict:
-    """SIGKILL ``proc`` once it wrote a checkpoint past ``after`` env steps and an episode finished after it; return
-    the last state."""
+def _progress_past(run_dir: str, num_timesteps: int) -> bool:
+    """Whether the run's progress log has a row past ``num_timesteps`` env steps."""
+    try:
+        progress = read_progress_log(os.path.join(run_dir, PROGRESS_FILE))
+    except ProgressLogError:  # (not there yet, or being rewritten with a new column at this instant)
+        return False
+    steps = pd.to_numeric(progress.get(TIMESTEPS_KEY, pd.Series(dtype=float)), errors="coerce")
+    return bool((steps > num_timesteps).any())
+
+
+def _kill_after_checkpoint(
+    proc: subprocess.Popen, run_dir: str, after: int = 0, timeout: float = 120.0, progress: bool = False
+) -> dict:
+    """SIGKILL ``proc`` once it wrote a checkpoint past ``after`` env steps and an episode finished after it (with
+    ``progress``: and a progress row was logged after it); return the last state."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert proc.poll() is None, f"training ended (rc {proc.returncode}) before it could be killed"
@@ -55,7 +69,10 @@ def _kill_after_checkpoint(proc: subprocess.Popen, run_dir: str, after: int = 0,
             logged = sum(os.path.getsize(p) for p in glob.glob(f"{run_dir}/*.monitor.csv"))
         except FileNotFoundError:  # a log renamed by a resume meanwhile
             continue
-        if state is not None and state["num_timesteps"] > after and logged > sum(state["monitor_bytes"].values()):
+        if state is None or state["num_timesteps"] <= after or logged <= sum(state["monitor_bytes"].values()):
+            time.sleep(0.02)
+            continue
+        if not progress or _progress_past(run_dir, state["num_timesteps"]):
             proc.send_signal(signal.SIGKILL)
             assert proc.wait(30) == -signal.SIGKILL
             return read_checkpoint(run_dir)
@@ -98,8 +115,9 @@ def test_killed_run_resumes_to_its_budget(algo: str, tmp_path) -> None:
     args = ["--algo", algo, "--env", TOY, "-n", str(budget), "--seed", "3", "-f", "logs", "--eval-freq", "-1"]
     proc = _train(tmp_path, [*args, *flags, "--checkpoint-every", str(every), "--verbose", "0"], "start.log")
     run_dir = f"logs/{algo}/sb3_branching-HybridTarget-v0_1"
-    state = _kill_after_checkpoint(proc, str(tmp_path / run_dir))
+    state = _kill_after_checkpoint(proc, str(tmp_path / run_dir), progress=True)
     assert state["num_timesteps"] % every == 0 and 0 < state["num_timesteps"] < budget
+    killed_progress = read_progress_log(str(tmp_path / run_dir / PROGRESS_FILE))
     killed_log = (tmp_path / run_dir / "0.monitor.csv").read_bytes()
     size = state["monitor_bytes"]["0.monitor.csv"]
     assert len(killed_log) > size  # episodes finished after the checkpoint: logged twice unless cut back
@@ -119,6 +137,22 @@ def test_killed_run_resumes_to_its_budget(algo: str, tmp_path) -> None:
     assert not (folder / STATE_FILE).exists() and not glob.glob(str(folder / "checkpoint-*"))  # removed at the end
     config = folder / "sb3_branching-HybridTarget-v0" / "config.yml"
     assert "checkpoint" not in config.read_text()
+    _check_resumed_progress(algo, killed_progress, read_progress_log(str(folder / PROGRESS_FILE)), state, budget)
+
+
+def _check_resumed_progress(algo: str, killed: pd.DataFrame, resumed: pd.DataFrame, state: dict, budget: int) -> None:
+    """The progress log of a resumed run: the killed segment's rows up to the checkpoint, as they were, then the
+    resumed segment's rows only (each env-step count once, the update keys there)."""
+    steps, at = resumed[TIMESTEPS_KEY], state["num_timesteps"]
+    kept = killed[killed[TIMESTEPS_KEY] <= at]
+    assert (killed[TIMESTEPS_KEY] > at).any() and 0 < len(kept) < len(resumed)  # rows after the checkpoint were cut
+    pd.testing.assert_frame_equal(resumed[list(kept.columns)].iloc[: len(kept)], kept)
+    assert steps.is_monotonic_increasing and steps.is_unique and (steps.iloc[len(kept) :] > at).all()
+    keys = {"bppo": ["train/loss", "train/clip_fraction", "train/explained_variance"], "bdq": ["train/loss", "train/td_error"]}
+    assert resumed[keys[algo]].iloc[len(kept) + 1 :].notna().all().all()
+    if algo == "bppo":  # on-policy: SB3 counts the iterations of each learn() call, one row each
+        assert resumed["time/iterations"].iloc[len(kept)] == 1 and steps.iloc[-1] == budget
+        assert resumed[keys[algo]].iloc[len(kept)].isna().all()  # (dumped before the segment's first update)
 
 
 @pytest.mark.slow
@@ -210,11 +244,21 @@ def test_resumed_demo_run_is_not_pretrained_again(algo: str, tmp_path) -> None:
     assert state["num_timesteps"] < DEMO_ENTRIES[algo]["learning_starts"] if algo == "bdq" else True
     start = (tmp_path / "start.log").read_text()
     assert "| pretrain/" in start and "LearnFromDemonstrations:" in start
+    pretrained = int(read_progress_log(str(tmp_path / run_dir / PROGRESS_FILE))["pretrain/loss"].notna().sum())
     out = _resume(tmp_path, run_dir, "resume.log")
     assert "LearnFromDemonstrations:" in out  # the demonstrations are loaded again (interleaved BC, DQfD's buffer)
     assert "| pretrain/" not in out  # but not pretrained on
     config = (tmp_path / run_dir / "sb3_branching-HybridTargetPixels-v0" / "config.yml").read_text()
     assert "pretrain_steps: 5" in config  # the start's entry is the run's record
+    # the progress log: the pretraining's rows first (no env steps), kept and not logged again by the resume
+    progress = read_progress_log(str(tmp_path / run_dir / PROGRESS_FILE))
+    assert pretrained >= 1
+    assert progress["pretrain/loss"].notna().tolist() == [True] * pretrained + [False] * (len(progress) - pretrained)
+    steps = progress[TIMESTEPS_KEY]
+    assert steps.iloc[:pretrained].isna().all() and steps.iloc[pretrained:].is_unique and steps.iloc[-1] <= 1024
+    if algo == "bppo":  # interleaved BC's phases, in both segments
+        phases = steps[progress["bc/loss"].notna()]
+        assert (phases <= state["num_timesteps"]).any() and (phases > state["num_timesteps"]).any()
     model = _final_model(algo, str(tmp_path / run_dir), "sb3_branching-HybridTargetPixels-v0")
     assert model.num_timesteps == 1024
     if algo == "bdq":
@@ -319,3 +363,21 @@ def test_refused_resume_changes_no_log(tmp_path, capsys) -> None:
     assert f"{run_dir / '1.monitor.csv'}: Monitor log of the checkpoint is missing" in err
     assert (run_dir / "0.monitor.csv").read_bytes() == before and not (run_dir / "0.s0.monitor.csv").exists()
     assert json.loads((run_dir / STATE_FILE).read_text())["monitor_bytes"] == sizes  # the state is unchanged too
+
+
+def test_resume_with_a_broken_progress_log_names_it_and_changes_nothing(tmp_path, capsys) -> None:
+    """A progress row whose fields do not match the header (not what SB3's writer leaves): refused before any log is
+    cut back or renamed."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "checkpoint-64").mkdir()
+    (run_dir / "checkpoint-64" / "model.zip").write_bytes(b"")
+    _monitor_log(run_dir / "0.monitor.csv", ["1.0,8,0.5\n", "2.0,8,1.0\n"])
+    before = (run_dir / "0.monitor.csv").read_bytes()
+    (run_dir / PROGRESS_FILE).write_text("time/total_timesteps,train/loss\n32,0.5\n64\n96,0.25\n")
+    state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": {"0.monitor.csv": len(before) - 10}}
+    (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
+    err = _exit_message(capsys, ["train", "--resume", str(run_dir)])
+    assert f"--resume {run_dir}: {run_dir / PROGRESS_FILE}: line 3 has 1 fields, the header 2; remove the file" in err
+    assert (run_dir / "0.monitor.csv").read_bytes() == before and not (run_dir / "0.s0.monitor.csv").exists()
+    assert (run_dir / PROGRESS_FILE).read_text().endswith("96,0.25\n")

@@ -1,8 +1,10 @@
-"""DoomChop-v0, the sparse Treechop analog: the chopping rule, the scripted expert against random play, recording."""
+"""DoomChop-v0, the sparse Treechop analog: the solid tree, the chopping rule, the expert against random play, recording."""
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import re
 from typing import Any
 
 import gymnasium as gym
@@ -11,11 +13,14 @@ import pytest
 
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import HybridActionWrapper
-from sb3_branching.envs.vizdoom import DoomChopEnv, DoomChopExpert, DoomNavigateEnv, DoomNavigateExpert
+from sb3_branching.envs.vizdoom import DoomChopEnv, DoomChopExpert, DoomNavigateEnv, DoomNavigateExpert, noop_action
+from sb3_branching.envs.vizdoom.wad import read_wad, replace_udmf_things, write_wad
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None, reason="vizdoom is not installed")
 
 CHOP = "sb3_branching/DoomChop-v0"
+#: a thing block of a UDMF TEXTMAP
+THING = re.compile(r"thing[^{]*\{[^}]*\}")
 
 
 def _episodes(env: gym.Env, policy: Any, n_episodes: int, seed: int) -> list[dict[str, Any]]:
@@ -71,6 +76,8 @@ def test_chop_rejects_arguments_of_the_navigation_reward_and_bad_values() -> Non
         DoomChopEnv(logs=0)
     with pytest.raises(ValueError, match="reach and tree_radius must be > 0"):
         DoomChopEnv(reach=-1.0)
+    with pytest.raises(ValueError, match=r"reach must be at least 67.9 \(sqrt\(2\) \* \(player_radius"):
+        DoomChopEnv(reach=60.0)  # touching the trunk at a corner of the collision squares is 67.9 away
 
 
 def test_chop_is_pixels_only_with_the_ten_hybrid_branches() -> None:
@@ -114,17 +121,89 @@ def test_a_log_needs_chop_steps_consecutive_hits() -> None:
             assert progress[t] < 5
 
 
-def test_walking_into_the_tree_ends_the_episode_without_reward() -> None:
-    """The navigation expert walks into the goal: on DoomChop that picks the armor up, the map ends, no log."""
-    env = gym.make(CHOP)
+def test_the_tree_replaces_the_armor_in_a_copy_of_the_map(tmp_path: Any) -> None:
+    """The WAD edit: the copy differs from my_way_home.wad in the goal thing only, now an untagged BigTree."""
+    source = os.path.join(pytest.importorskip("vizdoom").scenarios_path, "my_way_home.wad")
+    kind, lumps = read_wad(source)
+    assert kind == b"PWAD" and [name for name, _ in lumps][:2] == ["MAP01", "TEXTMAP"]
+    write_wad(str(tmp_path / "same.wad"), kind, lumps)
+    assert (tmp_path / "same.wad").read_bytes() == open(source, "rb").read()  # the format round-trips exactly
+
+    path = DoomChopEnv()._tree_wad(source, str(tmp_path))
+    assert path == str(tmp_path / "tree_my_way_home.wad")
+    _, edited = read_wad(path)
+    assert [name for name, _ in edited] == [name for name, _ in lumps]
+    changed = [k for k, (a, b) in enumerate(zip(lumps, edited, strict=True)) if a != b]
+    assert changed == [1]  # TEXTMAP only (BEHAVIOR, the compiled scripts, and ZNODES stay)
+    old, new = (THING.findall(lump[1].decode()) for lump in (lumps[1], edited[1]))
+    assert len(old) == len(new) == 19
+    assert [k for k, (a, b) in enumerate(zip(old, new, strict=True)) if a != b] == [0]
+    assert "type = 2018;" in old[0] and "id = 22;" in old[0]  # the armor, tagged for the exit script
+    assert "type = 54;" in new[0] and "id =" not in new[0]
+    assert "x = 1040.000;" in new[0] and "y = -352.000;" in new[0]
+    assert new[0].replace("type = 54;\n", "") == old[0].replace("type = 2018;\n", "").replace("id = 22;\n", "")
+    assert replace_udmf_things(lumps[1][1].decode(), 9999, 54) == (lumps[1][1].decode(), 0)
+    assert DoomChopEnv()._tree_wad(path, str(tmp_path / "again")) == path  # no armor left: played as it is
+
+
+def test_a_map_that_is_not_a_wad_fails_at_reset_naming_the_file(tmp_path: Any) -> None:
+    """The tree edit reads the map before the game starts: a bad file raises, naming it, and leaves no folder."""
+    bad = tmp_path / "maze.wad"
+    bad.write_bytes(b"not a map")
+    env = DoomChopEnv(wad=str(bad))
     try:
-        assert isinstance(env.unwrapped, DoomNavigateEnv)
-        (episode,) = _episodes(env, DoomNavigateExpert(seed=0), 1, seed=0)
+        with pytest.raises(ValueError, match=r"maze.wad is not a WAD file: 9 bytes"):
+            env.reset(seed=0)
+        assert env._tmpdir is None and env.game is None
     finally:
         env.close()
-    assert episode["terminated"] and not episode["success"]
-    assert episode["return"] == 0.0 and episode["logs"] == 0
-    assert episode["length"] < 525
+
+
+def test_walking_into_the_tree_stops_against_the_trunk_and_chops_there() -> None:
+    """
+    The navigation expert leads to the tree, then the player runs straight into it for 40 steps: the trunk is solid
+    (the player is never closer than touching it, and stays against it) and the episode goes on; attack held there,
+    facing the trunk, fells a log on the chop_steps-th step.
+    """
+    env = DoomChopEnv()
+    navigate = DoomNavigateExpert(seed=0)
+    distances: list[float] = []
+    steps: list[tuple[float, bool, bool, dict[str, Any]]] = []
+
+    def step(action: Any) -> None:
+        _, reward, terminated, truncated, info = env.step(action)
+        steps.append((reward, terminated, truncated, info))
+        distances.append(env.aim()[0])
+
+    def into_the_tree(attack: int) -> Any:
+        _, yaw, pitch = env.aim()
+        action = noop_action()
+        action.update(forward=1, sprint=1, attack=attack)
+        action["direction"] = np.array([np.clip(yaw, -env.turn_limit, env.turn_limit)], np.float32)
+        action["sightline"] = np.array([np.clip(pitch, -env.look_limit, env.look_limit)], np.float32)
+        return action
+
+    try:
+        env.reset(seed=0)
+        assert env.goal_object == "BigTree" and env.goal_position is not None
+        np.testing.assert_allclose(env.goal_position[:2], [1040.0, -352.0])  # where the armor was
+        while env.aim()[0] > 160.0 and len(steps) < 300:
+            step(navigate(env))
+        assert env.in_sight() and env.aim()[0] <= 160.0
+        reached = len(steps)
+        for _ in range(40):
+            step(into_the_tree(attack=0))
+        for _ in range(env.chop_steps):
+            step(into_the_tree(attack=1))
+    finally:
+        env.close()
+    assert not any(terminated or truncated for _, terminated, truncated, _ in steps)
+    assert min(distances) >= env.touch_distance - 1.0  # Doom's collision: never inside the trunk's radius
+    assert max(distances[reached + 20 :]) <= env.touch_distance + 2.0  # against the trunk, face-on, from then on
+    rewards = [reward for reward, *_ in steps]
+    assert sum(rewards[:-1]) == 0.0 and rewards[-1] == 1.0  # the log, on the last attack
+    assert [info["chop_progress"] for *_, info in steps[-env.chop_steps :]] == [*range(1, env.chop_steps), 0]
+    assert steps[-1][3]["logs"] == 1 and reached < 300
 
 
 def test_expert_needs_a_reset_chop_env() -> None:
@@ -156,14 +235,19 @@ def test_random_play_gets_almost_nothing_of_the_experts_return() -> None:
 @pytest.mark.slow
 def test_random_vs_expert_over_100_episodes() -> None:
     """
-    The issue's criteria: random play's mean return <= 5% of the expert's over 100 episodes, expert success >= 90%.
-    Measured (seed 0): expert 3.00 per episode, success 100%, mean length 73 steps; random 0.000 (best run of hits
-    2 of 8), 13% of random episodes end by walking into the tree. About 1.5 minutes on an idle core.
+    The issue's criteria: random play's mean return <= 5% of the expert's over 100 episodes, and the expert fells
+    all 3 logs in (nearly) every episode (the issue asked for >= 90%). The tree is solid, so no episode ends at it.
+    Measured (expert seed 0, random seed 1): expert 3.00 per episode, success 100%, mean length 73 steps (29-140);
+    random 0.000, i.e. 0% of the expert's return (longest run of hits 6 of 8; 21 of the 100 episodes come within
+    reach of the tree, 11 touch it), every random episode runs to the 525-step limit. 100-110 s on one core of a
+    busy 2-core machine.
     """
     expert, random = _expert_vs_random(n_expert=100, n_random=100, seed=0)
     print(_report("expert", expert), _report("random", random), sep="\n")
-    assert np.mean([e["success"] for e in expert]) >= 0.9
+    assert np.mean([e["success"] for e in expert]) >= 0.98
     assert np.mean([e["return"] for e in random]) <= 0.05 * np.mean([e["return"] for e in expert])
+    assert not any(e["terminated"] for e in random)  # walking into the tree ends nothing
+    assert all(e["length"] == 525 for e in random)
 
 
 def test_record_chop_demonstrations_in_minerl_format(tmp_path: Any) -> None:

@@ -3,11 +3,14 @@ Behaviour cloning on demonstrations for branching policies (thesis 4.2.3, eq. 4.
 
 Shared by :meth:`sb3_branching.BPPO.pretrain` and :class:`sb3_branching.InterleavedBC` (and usable with stock
 ``PPO(BranchingPolicy)``): :func:`branch_bc_loss` is the loss, :class:`BCTrainer` runs gradient steps on the actor.
+:class:`ValueTrainer` fits the critic on the demonstrations' discounted returns during pretraining (not in the
+thesis: the BC -> RL handover, so that RL starts with a critic that knows the demonstrated states' values).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -15,19 +18,30 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
+from torch.nn import functional as F
 
-from sb3_branching.common.demonstrations import Demonstrations, check_actions_fit
+from sb3_branching.common.demonstrations import Demonstrations, check_actions_fit, complete_episodes, discounted_returns
 from sb3_branching.common.distributions import HybridDistribution
 from sb3_branching.common.spaces import hybrid_layout
 
-__all__ = ["BC_LOSSES", "BCTrainer", "actor_parameters", "bc_rng", "branch_bc_loss", "check_bc_actions"]
+__all__ = [
+    "BC_LOSSES",
+    "BCTrainer",
+    "ValueTrainer",
+    "actor_parameters",
+    "bc_rng",
+    "branch_bc_loss",
+    "check_bc_actions",
+    "critic_parameters",
+]
 
 BC_LOSSES = ("thesis", "nll")
 
 #: the behaviour-cloning sampling streams a model's seed is split into (:func:`bc_rng`)
-BC_STREAMS = {"pretrain": 0, "interleaved": 1}
+BC_STREAMS = {"pretrain": 0, "interleaved": 1, "value": 2}
 
 _ENCODING_HINT = (
     "behaviour cloning needs actions in this policy's flat encoding, as load_demonstrations(..., env=env) gives for "
@@ -100,7 +114,7 @@ def bc_rng(seed: int | None, model: Any, stream: str) -> np.random.Generator:
 
     :param seed: an explicit seed (``None``: derive it)
     :param model: the SB3 model trained (any object with ``seed`` and ``num_timesteps``)
-    :param stream: ``"pretrain"`` or ``"interleaved"`` (:data:`BC_STREAMS`)
+    :param stream: ``"pretrain"``, ``"interleaved"`` or ``"value"`` (pretraining's critic fit) (:data:`BC_STREAMS`)
     :return: the generator
     :raises ValueError: for an unknown stream
     """
@@ -115,6 +129,16 @@ def bc_rng(seed: int | None, model: Any, stream: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(entropy))
 
 
+def _critic_parameter_ids(policy: ActorCriticPolicy) -> set[int]:
+    critic: list[nn.Module] = [policy.value_net]
+    value_mlp = getattr(policy.mlp_extractor, "value_net", None)
+    if isinstance(value_mlp, nn.Module):
+        critic.append(value_mlp)
+    if not policy.share_features_extractor:
+        critic.append(policy.vf_features_extractor)
+    return {id(p) for module in critic for p in module.parameters()}
+
+
 def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
     """
     The parameters behaviour cloning trains: everything but the critic (``value_net``, the critic's MLP layers and,
@@ -122,14 +146,33 @@ def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
 
     :param policy: an actor-critic policy
     """
-    critic: list[nn.Module] = [policy.value_net]
-    value_mlp = getattr(policy.mlp_extractor, "value_net", None)
-    if isinstance(value_mlp, nn.Module):
-        critic.append(value_mlp)
-    if not policy.share_features_extractor:
-        critic.append(policy.vf_features_extractor)
-    excluded = {id(p) for module in critic for p in module.parameters()}
+    excluded = _critic_parameter_ids(policy)
     return [p for p in policy.parameters() if id(p) not in excluded and p.requires_grad]
+
+
+def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """
+    The parameters the critic fit of pretraining trains (:class:`ValueTrainer`): ``value_net``, the critic's MLP
+    layers and, when the trunk is not shared, the critic's features extractor; the complement of
+    :func:`actor_parameters`. A shared trunk is not among them.
+
+    :param policy: an actor-critic policy
+    """
+    included = _critic_parameter_ids(policy)
+    return [p for p in policy.parameters() if id(p) in included and p.requires_grad]
+
+
+@contextmanager
+def _frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
+    """``requires_grad = False`` on ``parameters`` inside the block (restored after it, also on an exception)."""
+    was = [p.requires_grad for p in parameters]
+    try:
+        for p in parameters:
+            p.requires_grad_(False)
+        yield
+    finally:
+        for p, flag in zip(parameters, was):
+            p.requires_grad_(flag)
 
 
 class BCTrainer:
@@ -242,6 +285,143 @@ class BCTrainer:
         :return: the statistics of :meth:`steps` averaged over the updates
         """
         return average_stats(list(self.steps(gradient_steps)))
+
+
+class ValueTrainer:
+    """
+    Gradient steps of the critic on the demonstrations' discounted Monte-Carlo returns (MSE), with its own
+    optimizer: the BC -> RL handover of :meth:`sb3_branching.BPPO.pretrain` (``fit_value=True``; not in the thesis).
+    Behaviour cloning trains the actor only, so without it RL's first updates meet a cold critic: on the
+    BC-pretrained Doom navigation policy's first rollout the value gradient was 50 times the policy gradient, and
+    its advantages (returns minus a value of about 0) told the actor little about its actions.
+
+    Only :func:`critic_parameters` are trained: with a shared trunk its parameters are frozen during the critic's
+    forward and backward passes (the critic learns on the trunk's features as they are, detached, so the fit never
+    moves the actor), without one the critic's own features extractor is trained too.
+
+    The targets are :func:`~sb3_branching.common.demonstrations.discounted_returns` with the model's ``gamma``, on
+    the transitions of complete episodes only (:func:`~sb3_branching.common.demonstrations.complete_episodes`: an
+    episode cut without a done is left out rather than bootstrapped with 0). A done is taken as a terminal state
+    (the dataset format does not distinguish time-limit truncations). With ``vec_normalize``, the observations are
+    normalised as :class:`BCTrainer` normalises them, and the rewards by ``vec_normalize.normalize_reward`` (when its
+    ``norm_reward`` is on: the scale RL's value targets are in; statistics of the moment, which RL goes on updating).
+
+    :param policy: an actor-critic policy
+    :param demonstrations: the transitions, in their order of time (rewards, dones and episode starts are used)
+    :param gamma: the discount factor (the model's ``gamma``)
+    :param batch_size: mini-batch size
+    :param learning_rate: learning rate of the critic's optimizer
+    :param max_grad_norm: gradient clipping (``None``: none)
+    :param seed: seed of the mini-batch sampling, or the generator itself
+    :param vec_normalize: the ``VecNormalize`` of the env RL trains on, or ``None``
+    :raises ValueError: when no episode of the demonstrations ends with a done (no exact return to fit)
+    """
+
+    def __init__(
+        self,
+        policy: ActorCriticPolicy,
+        demonstrations: Demonstrations,
+        gamma: float,
+        batch_size: int = 32,
+        learning_rate: float = 2.5e-4,
+        max_grad_norm: float | None = None,
+        seed: int | np.random.Generator | None = None,
+        vec_normalize: VecNormalize | None = None,
+    ):
+        complete = complete_episodes(demonstrations.dones, demonstrations.episode_starts)
+        if not complete.any():
+            raise ValueError(
+                "Fitting the value needs at least one complete episode (ending with a done) in the demonstrations; "
+                "pass fit_value=False to pretrain on them"
+            )
+        self.policy = policy
+        self.demonstrations = demonstrations
+        self.gamma = float(gamma)
+        self.batch_size = int(batch_size)
+        self.max_grad_norm = max_grad_norm
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.vec_normalize = vec_normalize
+        self.indices = np.flatnonzero(complete)
+        self.returns = self.targets(vec_normalize)
+        self.parameters = critic_parameters(policy)
+        critic = {id(p) for p in self.parameters}
+        self._others = [p for p in policy.parameters() if id(p) not in critic and p.requires_grad]
+        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **policy.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def targets(self, vec_normalize: VecNormalize | None = None) -> np.ndarray:
+        """
+        :param vec_normalize: scales the rewards by ``normalize_reward`` (``None``: rewards as stored)
+        :return: the discounted return of every demonstration transition ``(n,)``
+        """
+        rewards = self.demonstrations.rewards
+        if vec_normalize is not None:
+            rewards = vec_normalize.normalize_reward(rewards)
+        return discounted_returns(rewards, self.demonstrations.dones, self.gamma, self.demonstrations.episode_starts)
+
+    def values(self, batch: Demonstrations) -> th.Tensor:
+        """
+        :param batch: demonstration transitions (observations normalised here by ``vec_normalize``)
+        :return: the critic's values of their observations ``(batch,)``, differentiable in the critic's parameters
+            only
+        """
+        observations = BaseBuffer._normalize_obs(batch.observations, self.vec_normalize)
+        obs, _ = self.policy.obs_to_tensor(observations)
+        with _frozen(self._others):
+            return self.policy.predict_values(obs).flatten()
+
+    def steps(self, gradient_steps: int) -> Iterator[dict[str, Any]]:
+        """
+        Run ``gradient_steps`` updates, yielding after each one its statistics: ``value_loss`` (the mini-batch's MSE
+        before the update), ``values`` and ``returns`` (the mini-batch's predictions before the update and targets,
+        for an explained variance over several steps).
+
+        :param gradient_steps: number of updates
+        """
+        was_training = self.policy.training
+        self.policy.set_training_mode(True)
+        try:
+            for _ in range(int(gradient_steps)):
+                index = self.indices[self.rng.integers(0, len(self.indices), size=self.batch_size)]
+                returns = th.as_tensor(self.returns[index], device=self.policy.device)
+                values = self.values(self.demonstrations[index])  # a graph without the actor's parameters
+                loss = F.mse_loss(values, returns)
+                self.optimizer.zero_grad()
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    th.nn.utils.clip_grad_norm_(self.parameters, self.max_grad_norm)
+                self.optimizer.step()
+                yield {
+                    "value_loss": loss.item(),
+                    "values": values.detach().cpu().numpy(),
+                    "returns": self.returns[index],
+                }
+        finally:
+            self.policy.set_training_mode(was_training)
+
+    def train(self, gradient_steps: int) -> dict[str, float]:
+        """
+        Run ``gradient_steps`` updates.
+
+        :param gradient_steps: number of updates
+        :return: :func:`value_stats` of the updates
+        """
+        return value_stats(list(self.steps(gradient_steps)))
+
+
+def value_stats(stats: list[dict[str, Any]]) -> dict[str, float]:
+    """
+    :param stats: per-step statistics of :meth:`ValueTrainer.steps`
+    :return: ``value_loss`` (mean) and ``explained_variance`` (of the pre-update predictions over all the steps'
+        mini-batches); empty: ``{}``
+    """
+    if not stats:
+        return {}
+    values = np.concatenate([s["values"] for s in stats])
+    returns = np.concatenate([s["returns"] for s in stats])
+    return {
+        "value_loss": float(np.mean([s["value_loss"] for s in stats])),
+        "explained_variance": float(explained_variance(values, returns)),
+    }
 
 
 def average_stats(stats: list[dict[str, Any]]) -> dict[str, Any]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
@@ -30,11 +31,12 @@ from sb3_branching.common.wrappers import HybridActionWrapper
 if TYPE_CHECKING:
     from sb3_branching.common.demonstrations import Demonstrations
 
-__all__ = ["BPPO", "clipped_surrogate_loss"]
+__all__ = ["BPPO", "clip_per_term", "clipped_surrogate_loss"]
 
 SelfBPPO = TypeVar("SelfBPPO", bound="BPPO")
 
-BRANCH_LOSSES = ("mean", "joint")
+BRANCH_LOSSES = ("mean", "sum", "joint")
+GRAD_CLIPS = ("per_term", "total")
 
 
 def clipped_surrogate_loss(
@@ -57,6 +59,36 @@ def clipped_surrogate_loss(
     adv = advantages.unsqueeze(1)
     surrogate = th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
     return -surrogate.mean(), ratio
+
+
+def clip_per_term(params: list[th.Tensor], losses: list[th.Tensor], max_norm: float) -> tuple[float, ...]:
+    """
+    Per-term gradient clipping: the gradient of each loss term is clipped to ``max_norm`` on its own, then the
+    clipped gradients are summed into ``.grad``. With one clip over the sum (SB3's), a large value gradient scales the
+    policy gradient down with it (on a BC-pretrained policy's first rollout by 0.015); here each term keeps its own
+    scale. Costs one more backward pass through the shared trunk than a single ``backward()``.
+
+    :param params: the parameters (their ``.grad`` is overwritten)
+    :param losses: the loss terms (scalars of one graph)
+    :param max_norm: the largest gradient norm of each term
+    :return: each term's gradient norm before clipping
+    """
+    trainable = [p for p in params if p.requires_grad]
+    total: list[th.Tensor | None] = [None] * len(trainable)
+    norms = []
+    for i, loss in enumerate(losses):
+        grads = th.autograd.grad(loss, trainable, retain_graph=i < len(losses) - 1, allow_unused=True)
+        present = [g for g in grads if g is not None]
+        norm = th.linalg.vector_norm(th.stack([th.linalg.vector_norm(g) for g in present])) if present else th.zeros(())
+        scale = th.clamp(max_norm / (norm + 1e-6), max=1.0)
+        for j, grad in enumerate(grads):
+            if grad is not None:
+                previous = total[j]
+                total[j] = grad * scale if previous is None else previous + grad * scale
+        norms.append(float(norm))
+    for p, summed in zip(trainable, total):
+        p.grad = summed
+    return tuple(norms)
 
 
 def _check_loss(
@@ -94,7 +126,13 @@ class BPPO(AtomicSaveMixin, PPO):
 
     * ``branch_loss="mean"`` (thesis eq. 4.2.5): one probability ratio per branch, the clipped surrogate computed
       per branch and averaged over branches, the entropy bonus averaged over branches, one value loss.
-      ``"joint"``: standard PPO on the joint (summed) log-probability.
+      ``"joint"``: standard PPO on the joint (summed) log-probability. ``"sum"`` (an ablation): N times the mean,
+      policy and entropy terms (the per-branch structure of eq. 4.2.5 with the joint loss's gradient scale).
+    * ``grad_clip="per_term"``: the gradient of the policy term (surrogate and entropy bonus) and the gradient of the
+      value term are each clipped to ``max_grad_norm`` on their own (:func:`clip_per_term`), so that the policy step
+      does not depend on the critic's scale; ``"total"``: SB3's one clip of the sum. Measured on a real Doom rollout
+      (``benchmarks/gradient_probe.py``, docs/modules/bppo.md): with one clip the value gradient scales the mean
+      loss's policy gradient down by 0.26 on a fresh network and by 0.015 on a BC-pretrained one.
     * ``segment_length=T`` (thesis 4.2.4, "multi-process simulation"): each env's ``n_steps`` are cut into
       ``n_steps / T`` segments of ``T`` steps and advantages/returns are computed per segment, bootstrapped with
       the value at each segment end, as if ``N = n_envs * n_steps / T`` environments had run ``T`` steps (each
@@ -119,9 +157,11 @@ class BPPO(AtomicSaveMixin, PPO):
     :param policy: policy class or alias (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` all map to
         :class:`~sb3_branching.BranchingPolicy`, which picks its trunk from the observation space)
     :param env: environment or its registered id
-    :param branch_loss: ``"mean"`` or ``"joint"``
+    :param branch_loss: ``"mean"`` (eq. 4.2.5), ``"sum"`` (N x mean) or ``"joint"`` (standard PPO)
     :param segment_length: segment length ``T``, an ``int >= 1`` (not a bool) that divides ``n_steps`` (the steps of
         each env); ``None`` for standard GAE
+    :param grad_clip: ``"per_term"`` (policy and value gradients clipped to ``max_grad_norm`` separately) or
+        ``"total"`` (SB3's clip of the summed gradient)
     :param kwargs: every other argument of :class:`stable_baselines3.PPO` (``learning_rate``, ``n_steps``,
         ``batch_size``, ``n_epochs``, ``gamma``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ``vf_coef``, ...)
     """
@@ -141,10 +181,14 @@ class BPPO(AtomicSaveMixin, PPO):
         *,
         branch_loss: str = "mean",
         segment_length: int | None = None,
+        grad_clip: str = "per_term",
         **kwargs: Any,
     ):
         if branch_loss not in BRANCH_LOSSES:
             raise ValueError(f"branch_loss must be one of {BRANCH_LOSSES}, got {branch_loss!r}")
+        if grad_clip not in GRAD_CLIPS:
+            raise ValueError(f"grad_clip must be one of {GRAD_CLIPS}, got {grad_clip!r}")
+        self.grad_clip = grad_clip
         n_steps = kwargs.get("n_steps", 2048)
         if segment_length is not None:
             is_int = isinstance(segment_length, (int, np.integer)) and not isinstance(segment_length, (bool, np.bool_))
@@ -218,36 +262,68 @@ class BPPO(AtomicSaveMixin, PPO):
         log_interval: int = 1000,
         progress_bar: bool = False,
         seed: int | None = None,
+        fit_value: bool = True,
     ) -> SelfBPPO:
         """
         Behaviour-cloning pretraining of the actor on demonstrations (thesis 4.2.3, eq. 4.2.6 - 4.2.8): per branch
         the cross-entropy (discrete) or the squared error of the Gaussian mean (continuous), averaged over branches.
-        Only the actor (and a shared trunk) is trained, with a separate optimizer: the value head and the policy
-        optimizer's state are untouched. The demonstrations are not kept on the model (nor saved with it). When the
+        Behaviour cloning trains only the actor (and a shared trunk), with a separate optimizer; the policy
+        optimizer's state is untouched. The demonstrations are not kept on the model (nor saved with it). When the
         model's env is wrapped in ``VecNormalize``, the demonstrations' observations are normalised by it (with its
         current statistics), as RL's are.
 
-        Logs ``pretrain/loss``, ``pretrain/accuracy/<branch>`` and ``pretrain/mse/<branch>`` every ``log_interval``
-        steps (the step axis is the gradient step).
+        With ``fit_value`` (not in the thesis: the BC -> RL handover), each BC step is followed by a step of the
+        critic alone on the demonstrations' discounted Monte-Carlo returns (:class:`~sb3_branching.bppo.bc.ValueTrainer`:
+        MSE, ``gamma`` of this model, own optimizer and mini-batches, the shared trunk's features detached so the
+        actor is the same as without it; episodes cut without a done left out; rewards scaled by a ``VecNormalize``'s
+        ``normalize_reward``), so that RL's first updates do not start from a cold critic. Demonstrations without a
+        complete episode skip the fit with a warning. With ``fit_value=False`` the critic is untouched.
+
+        Logs ``pretrain/loss``, ``pretrain/accuracy/<branch>`` and ``pretrain/mse/<branch>`` (and with ``fit_value``
+        ``pretrain/value_loss`` and ``pretrain/explained_variance`` of the critic's predictions before each update)
+        every ``log_interval`` steps (the step axis is the gradient step).
 
         :param demonstrations: transitions with actions in this model's flat encoding
             (``load_demonstrations(..., env=env)``)
         :param gradient_steps: number of updates (thesis: 50,000)
         :param batch_size: mini-batch size (thesis: 32)
-        :param learning_rate: learning rate; ``None``: the model's initial learning rate
+        :param learning_rate: learning rate (of the BC and the critic optimizers); ``None``: the model's initial
+            learning rate
         :param bc_loss: ``"thesis"`` (NLL / MSE as above) or ``"nll"`` (negative log-likelihood of every branch)
         :param log_interval: gradient steps between log dumps
         :param progress_bar: show a progress bar
         :param seed: seed of the mini-batch sampling; ``None``: derived from the model's ``seed``
-            (:func:`~sb3_branching.bppo.bc.bc_rng`), so that a seeded model pretrains reproducibly
+            (:func:`~sb3_branching.bppo.bc.bc_rng`), so that a seeded model pretrains reproducibly (the critic's
+            mini-batches are drawn from a stream of their own)
+        :param fit_value: also fit the critic on the demonstrations' discounted returns (``gradient_steps`` updates)
         :return: self
         """
-        from sb3_branching.bppo.bc import BCTrainer, average_stats, bc_rng, record_stats
+        from sb3_branching.bppo.bc import (
+            BC_STREAMS,
+            BCTrainer,
+            ValueTrainer,
+            average_stats,
+            bc_rng,
+            record_stats,
+            value_stats,
+        )
+        from sb3_branching.common.demonstrations import complete_episodes
 
         lr = float(self.lr_schedule(1.0)) if learning_rate is None else float(learning_rate)
         rng = bc_rng(seed, self, "pretrain")
         vec_normalize = self.get_vec_normalize_env()
         trainer = BCTrainer(self.policy, demonstrations, batch_size, lr, bc_loss, self.max_grad_norm, rng, vec_normalize)
+        critic: ValueTrainer | None = None
+        if fit_value and not complete_episodes(demonstrations.dones, demonstrations.episode_starts).any():
+            warnings.warn(
+                "pretrain(fit_value=True): no episode of the demonstrations ends with a done, the critic is not fitted"
+            )
+        elif fit_value:
+            # a stream of its own, so that the BC mini-batches (and the actor) are the same with and without the fit
+            value_rng = bc_rng(None, self, "value") if seed is None else np.random.default_rng([seed, BC_STREAMS["value"]])
+            critic = ValueTrainer(
+                self.policy, demonstrations, self.gamma, batch_size, lr, self.max_grad_norm, value_rng, vec_normalize
+            )
         if getattr(self, "_logger", None) is None:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, "BPPO_pretrain")
         bar = None
@@ -256,21 +332,94 @@ class BPPO(AtomicSaveMixin, PPO):
 
             bar = tqdm(total=int(gradient_steps), desc="pretrain")
         window: list[dict[str, Any]] = []
+        value_window: list[dict[str, Any]] = []
+        value_steps = critic.steps(gradient_steps) if critic is not None else None
         for step, stats in enumerate(trainer.steps(gradient_steps), start=1):
             window.append(stats)
+            if value_steps is not None:
+                value_window.append(next(value_steps))
             if bar is not None:
                 bar.update(1)
             if step % max(int(log_interval), 1) == 0 or step == gradient_steps:
                 record_stats(self.logger, "pretrain", average_stats(window), self.branch_names, len(self.policy.nvec))
+                for key, value in value_stats(value_window).items():
+                    self.logger.record(f"pretrain/{key}", value)
                 self.logger.record("pretrain/gradient_steps", step)
                 self.logger.dump(step)
-                window = []
+                window, value_window = [], []
         if bar is not None:
             bar.close()
         return self
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_branch_names"]
+
+    def _backward(self, actor_loss: th.Tensor, critic_loss: th.Tensor) -> tuple[float, float]:
+        """
+        Gradients of one mini-batch into ``.grad``, clipped as ``grad_clip`` says (:func:`clip_per_term`).
+
+        :param actor_loss: the policy and entropy terms
+        :param critic_loss: the (weighted) value term
+        :return: the gradient norms of the actor and the critic terms before clipping (``"total"``: the norm of the
+            sum, twice)
+        """
+        if self.grad_clip == "total":
+            (actor_loss + critic_loss).backward()
+            norm = float(th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm))
+            return norm, norm
+        actor_norm, critic_norm = clip_per_term(list(self.policy.parameters()), [actor_loss, critic_loss], self.max_grad_norm)
+        return actor_norm, critic_norm
+
+    def _policy_terms(
+        self,
+        branch_log_prob: th.Tensor,
+        branch_entropy: th.Tensor,
+        batch: BranchRolloutBufferSamples,
+        advantages: th.Tensor,
+        clip_range: float,
+    ) -> tuple[th.Tensor, th.Tensor, float | None]:
+        """
+        The policy loss and the entropy per sample of ``branch_loss``: eq. 4.2.5's per-branch ratios and clipped
+        surrogates with entropies averaged over branches (``"mean"``; ``"sum"``: both N times as large), or PPO's on
+        the joint log-probability with the joint entropy (``"joint"``).
+
+        :param branch_log_prob: the new log-probabilities ``(batch, n_branches)``
+        :param branch_entropy: the entropies ``(batch, n_branches)``
+        :param batch: the mini-batch (old log-probabilities)
+        :param advantages: the (normalised) advantages
+        :param clip_range: epsilon
+        :return: the policy loss, the entropy ``(batch,)`` and the clipped fraction of the per-branch ratios
+            (``None`` for ``"joint"``)
+        """
+        if self.branch_loss == "joint":
+            policy_loss, _ = clipped_surrogate_loss(
+                branch_log_prob.sum(dim=1, keepdim=True), batch.old_log_prob.unsqueeze(1), advantages, clip_range
+            )
+            return policy_loss, branch_entropy.sum(dim=1), None
+        policy_loss, ratio = clipped_surrogate_loss(branch_log_prob, batch.old_branch_log_prob, advantages, clip_range)
+        entropy = branch_entropy.mean(dim=1)
+        if self.branch_loss == "sum":  # the ablation: N x eq. 4.2.5's mean, policy and entropy terms
+            n_branches = branch_log_prob.shape[1]
+            policy_loss, entropy = policy_loss * n_branches, entropy * n_branches
+        return policy_loss, entropy, th.mean((th.abs(ratio - 1) > clip_range).float()).item()
+
+    def _record_branch_stats(self, grad_norms: list[tuple[float, float]], branch_entropy: list[float]) -> None:
+        """
+        Log the update's gradient norms (mean over its mini-batches), each branch's entropy and each Gaussian
+        branch's std.
+
+        :param grad_norms: ``(policy, value)`` gradient norms before clipping, per mini-batch
+        :param branch_entropy: the mean entropy of each branch
+        """
+        if grad_norms:
+            policy_norm, value_norm = np.mean(grad_norms, axis=0)
+            self.logger.record("train/policy_grad_norm", policy_norm)
+            self.logger.record("train/value_grad_norm", value_norm)
+        for name, value in zip(self.branch_names, branch_entropy):
+            self.logger.record(f"train/entropy/{name}", value)
+        n_discrete = len(self.policy.nvec)
+        for name, value in zip(self.branch_names[n_discrete:], self.policy.branch_std().tolist()):
+            self.logger.record(f"train/std/{name}", value)
 
     def train(self) -> None:
         """Update the policy on the collected rollout with the branch loss of ``branch_loss``."""
@@ -280,11 +429,11 @@ class BPPO(AtomicSaveMixin, PPO):
         clip_range_vf = None
         if self.clip_range_vf is not None:
             clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
-        per_branch = self.branch_loss == "mean"
-        if per_branch:
+        if self.branch_loss in ("mean", "sum"):
             self.rollout_buffer.store_old_branch_log_prob(self.policy)
 
         entropy_losses, pg_losses, value_losses, clip_fractions, branch_clip_fractions = [], [], [], [], []
+        grad_norms: list[tuple[float, float]] = []
         branch_entropy_sum = th.zeros(self.policy.n_branches)
         n_batches = 0
         continue_training = True
@@ -302,18 +451,11 @@ class BPPO(AtomicSaveMixin, PPO):
 
                 log_prob = branch_log_prob.sum(dim=1)
                 joint_ratio = th.exp(log_prob - rollout_data.old_log_prob)
-                if per_branch:
-                    # eq. 4.2.5: per-branch ratios and clipped surrogates, entropies averaged over branches
-                    policy_loss, ratio = clipped_surrogate_loss(
-                        branch_log_prob, rollout_data.old_branch_log_prob, advantages, clip_range
-                    )
-                    entropy = branch_entropy.mean(dim=1)
-                    branch_clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
-                else:
-                    policy_loss, _ = clipped_surrogate_loss(
-                        log_prob.unsqueeze(1), rollout_data.old_log_prob.unsqueeze(1), advantages, clip_range
-                    )
-                    entropy = branch_entropy.sum(dim=1)
+                policy_loss, entropy, branch_clip = self._policy_terms(
+                    branch_log_prob, branch_entropy, rollout_data, advantages, clip_range
+                )
+                if branch_clip is not None:
+                    branch_clip_fractions.append(branch_clip)
 
                 if clip_range_vf is None:
                     values_pred = values
@@ -345,8 +487,8 @@ class BPPO(AtomicSaveMixin, PPO):
                     break
 
                 self.policy.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                norms = self._backward(policy_loss + self.ent_coef * entropy_loss, self.vf_coef * value_loss)
+                grad_norms.append(norms)
                 self.policy.optimizer.step()
 
             self._n_updates += 1
@@ -363,10 +505,7 @@ class BPPO(AtomicSaveMixin, PPO):
             self.logger.record("train/branch_clip_fraction", np.mean(branch_clip_fractions))
         self.logger.record("train/loss", loss.item())
         self.logger.record("train/explained_variance", explained_var)
-        for name, value in zip(self.branch_names, (branch_entropy_sum / max(n_batches, 1)).tolist()):
-            self.logger.record(f"train/entropy/{name}", value)
-        if hasattr(self.policy, "log_std"):
-            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self._record_branch_stats(grad_norms, (branch_entropy_sum / max(n_batches, 1)).tolist())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/clip_range", clip_range)
         if clip_range_vf is not None:

@@ -7,6 +7,7 @@ A run folder with checkpoints holds::
     checkpoint.json        the state: the commit point of a checkpoint (written atomically, last)
     checkpoint-<N>/        model.zip, replay_buffer.pkl (off-policy models), VecNormalize statistics (if any)
     *.monitor.csv          SB3 Monitor logs, one row per finished episode (flushed after each row)
+    progress.csv           the SB3 logger's records, one row per dump (when the run writes them: ProgressLog)
 
 ``checkpoint.json`` holds ``zip`` (the model, relative to the folder), ``num_timesteps``, ``monitor_bytes`` (the size
 of every ``*.monitor.csv`` of the folder at the checkpoint), ``wall_s`` (training wall seconds up to it) and whatever
@@ -20,12 +21,18 @@ logs created after it: the episodes that finished after the checkpoint are train
 Episodes in progress at a checkpoint are lost with the process (the resumed envs start new ones), so the env steps
 counted from finished episodes run slightly behind ``num_timesteps`` after a resume.
 
+The run's SB3 logger records (``progress.csv``, :mod:`sb3_branching.common.progress_log`) are cut back to the
+checkpoint's ``num_timesteps`` (:func:`cut_progress_log`): the rows logged after it are removed, and the resumed run
+appends its own.
+
 A finished run's logs are compressed for committing with :func:`compress_monitor_logs` (``*.monitor.csv.gz``, which
-:func:`sb3_branching.report.load_episodes` reads as they are).
+:func:`sb3_branching.report.load_episodes` reads as they are), or with :func:`compress_run_logs`, which also
+compresses its progress log (``progress.csv.gz``, read by :func:`sb3_branching.report.read_progress_log`).
 """
 
 from __future__ import annotations
 
+import csv
 import glob
 import gzip
 import json
@@ -36,6 +43,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
 from sb3_branching.common.save_util import atomic_path, atomic_write
 
 __all__ = [
@@ -45,7 +53,9 @@ __all__ = [
     "TrainingCheckpoints",
     "check_monitor_logs",
     "compress_monitor_logs",
+    "compress_run_logs",
     "cut_monitor_logs",
+    "cut_progress_log",
     "monitor_sizes",
     "read_checkpoint",
     "remove_checkpoints",
@@ -150,6 +160,64 @@ def cut_monitor_logs(folder: str, sizes: dict[str, int]) -> list[str]:
     return removed
 
 
+def cut_progress_log(path: str, num_timesteps: int) -> int:
+    """
+    Cut a progress log (``progress.csv``) back to a checkpoint at ``num_timesteps`` env steps: the rows from the
+    first whose ``time/total_timesteps`` is larger on are removed (with any incomplete last line: a row being written
+    when the process died); the rows before it stay, those without ``time/total_timesteps`` (pretraining) included.
+    The file is checked before it is changed, and replaced atomically; a missing file is left missing.
+
+    :param path: the progress log
+    :param num_timesteps: the checkpoint's env steps
+    :return: the number of lines removed
+    :raises CheckpointError: for a file whose header or rows do not make a CSV table (a row with another number of
+        fields than the header, a ``time/total_timesteps`` that is not a number); nothing is changed then
+    """
+    if not os.path.isfile(path):
+        return 0
+    with open(path, newline="") as fh:
+        text = fh.read()
+    # split on "\n" only, as SB3's writer ends its rows (str.splitlines would also split inside a field)
+    *lines, tail = text.split("\n")  # tail: "" after a final newline, else an incomplete line
+    if not lines:
+        kept: list[str] = []
+    else:
+        header = next(csv.reader([lines[0]]), [])
+        column = header.index(TIMESTEPS_KEY) if TIMESTEPS_KEY in header else None
+        kept = lines[:1]
+        for number, line in enumerate(lines[1:], start=2):
+            fields = next(csv.reader([line]), [])
+            if len(fields) != len(header):
+                raise CheckpointError(
+                    f"{path}: line {number} has {len(fields)} fields, the header {len(header)}; remove the file to "
+                    "resume without the earlier progress rows"
+                )
+            value = fields[column] if column is not None else ""
+            try:
+                after = value != "" and float(value) > num_timesteps
+            except ValueError:
+                raise CheckpointError(f"{path}: line {number}: {TIMESTEPS_KEY} {value!r} is not a number") from None
+            if after:
+                break
+            kept.append(line)
+    removed = len(lines) - len(kept) + (tail != "")
+    if removed:
+        with atomic_write(path) as fh:
+            fh.write("".join(line + "\n" for line in kept).encode())
+    return removed
+
+
+def _compress(paths: list[str]) -> list[str]:
+    """Replace each file by its gzip-compressed ``<path>.gz`` (written atomically before the original is removed)."""
+    written = []
+    for path in paths:
+        with atomic_path(path + ".gz") as tmp, open(path, "rb") as src, gzip.open(tmp, "wb") as dst:
+            shutil.copyfileobj(src, dst)
+        os.unlink(path)
+        written.append(path + ".gz")
+    return written
+
+
 def compress_monitor_logs(folder: str, recursive: bool = True) -> list[str]:
     """
     Replace each ``*.monitor.csv`` by ``*.monitor.csv.gz`` (gzip, written atomically before the original is
@@ -160,13 +228,20 @@ def compress_monitor_logs(folder: str, recursive: bool = True) -> list[str]:
     :return: the compressed files written
     """
     pattern = os.path.join(folder, "**" if recursive else "", "*" + MONITOR_SUFFIX)
-    written = []
-    for path in sorted(glob.glob(pattern, recursive=recursive)):
-        with atomic_path(path + ".gz") as tmp, open(path, "rb") as src, gzip.open(tmp, "wb") as dst:
-            shutil.copyfileobj(src, dst)
-        os.unlink(path)
-        written.append(path + ".gz")
-    return written
+    return _compress(sorted(glob.glob(pattern, recursive=recursive)))
+
+
+def compress_run_logs(folder: str, recursive: bool = True) -> list[str]:
+    """
+    The logs of finished runs, compressed for committing: :func:`compress_monitor_logs`, then each ``progress.csv``
+    (the SB3 logger's records, :mod:`sb3_branching.common.progress_log`) replaced by ``progress.csv.gz`` alike.
+
+    :param folder: the folder (e.g. a campaign job's, holding its rl-zoo3 run folder)
+    :param recursive: also compress the logs of sub-folders
+    :return: the compressed files written (the Monitor logs first)
+    """
+    pattern = os.path.join(folder, "**" if recursive else "", PROGRESS_FILE)
+    return compress_monitor_logs(folder, recursive) + _compress(sorted(glob.glob(pattern, recursive=recursive)))
 
 
 def remove_checkpoints(folder: str, keep: str | None = None, state: bool = False) -> None:

@@ -22,7 +22,15 @@ from typing import Any, Union
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["DatasetError", "Demonstrations", "check_actions_fit", "check_finite", "read_npz"]
+__all__ = [
+    "DatasetError",
+    "Demonstrations",
+    "check_actions_fit",
+    "check_finite",
+    "complete_episodes",
+    "discounted_returns",
+    "read_npz",
+]
 
 Observations = Union[np.ndarray, dict[str, np.ndarray]]
 
@@ -136,6 +144,77 @@ def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
     except Exception as exc:
         raise DatasetError(f"{path} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
     return out
+
+
+def _episode_ends(dones: np.ndarray, episode_starts: np.ndarray | None) -> np.ndarray:
+    """Whether each transition is the last of its episode: a done, the transition before an episode start, or the
+    last transition of the data."""
+    dones = np.asarray(dones, dtype=bool).reshape(-1)
+    ends = dones.copy()
+    if len(ends):
+        ends[-1] = True
+    if episode_starts is not None:
+        starts = np.asarray(episode_starts, dtype=bool).reshape(-1)
+        if len(starts) != len(dones):
+            raise ValueError(f"dones and episode_starts have different lengths ({len(dones)}, {len(starts)})")
+        ends[:-1] |= starts[1:]
+    return ends
+
+
+def discounted_returns(
+    rewards: np.ndarray, dones: np.ndarray, gamma: float, episode_starts: np.ndarray | None = None
+) -> np.ndarray:
+    """
+    The discounted Monte-Carlo return of every transition, within its episode:
+    ``G_t = r_t + gamma * G_{t+1}``, with ``G_t = r_t`` at the last transition of an episode.
+
+    An episode ends at a done (``dones[t]``), before an episode start (``episode_starts[t + 1]``) or at the end of
+    the data. A done counts as a terminal state: the dataset format does not tell a time-limit truncation from a
+    termination (``load_demonstrations`` marks the last transition of every stream done). An episode that ends
+    without a done (cut at the end of the data, or by the next episode's start) is bootstrapped with 0, so its
+    returns are too low near the cut: :func:`complete_episodes` marks them, for a caller to leave out.
+
+    :param rewards: rewards ``(n,)``, in their order of time
+    :param dones: whether each transition ends its episode ``(n,)``
+    :param gamma: the discount factor, in ``[0, 1]``
+    :param episode_starts: whether each transition starts an episode ``(n,)``; ``None``: only the dones delimit
+        episodes
+    :return: the returns ``(n,)``, float32 (accumulated in float64)
+    :raises ValueError: for ``gamma`` outside ``[0, 1]`` or arrays of different lengths
+    """
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    if len(rewards) != np.size(dones):
+        raise ValueError(f"rewards and dones have different lengths ({len(rewards)}, {np.size(dones)})")
+    ends = _episode_ends(dones, episode_starts)
+    returns = np.empty(len(rewards), dtype=np.float64)
+    g = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        g = rewards[t] + (0.0 if ends[t] else gamma * g)
+        returns[t] = g
+    return returns.astype(np.float32)
+
+
+def complete_episodes(dones: np.ndarray, episode_starts: np.ndarray | None = None) -> np.ndarray:
+    """
+    Which transitions belong to an episode that ends with a done (episodes delimited as in
+    :func:`discounted_returns`): the transitions whose Monte-Carlo return is exact rather than bootstrapped with 0.
+
+    :param dones: whether each transition ends its episode ``(n,)``
+    :param episode_starts: whether each transition starts an episode ``(n,)``; ``None``: only the dones delimit
+        episodes
+    :return: a boolean mask ``(n,)``
+    """
+    dones = np.asarray(dones, dtype=bool).reshape(-1)
+    ends = _episode_ends(dones, episode_starts)
+    complete = np.empty(len(dones), dtype=bool)
+    closed = False
+    for t in range(len(dones) - 1, -1, -1):
+        if ends[t]:
+            closed = bool(dones[t])
+        complete[t] = closed
+    return complete
 
 
 def _index_obs(obs: Observations, index: Any) -> Observations:

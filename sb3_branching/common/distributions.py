@@ -13,7 +13,7 @@ from torch import nn
 from sb3_branching.common.spaces import check_branch_sizes, check_n_continuous
 from sb3_branching.common.torch_layers import BranchHeads
 
-__all__ = ["HybridDistribution", "NonFiniteError", "non_finite_names"]
+__all__ = ["HybridDistribution", "NonFiniteError", "bounded_log_std", "non_finite_names"]
 
 SelfHybridDistribution = TypeVar("SelfHybridDistribution", bound="HybridDistribution")
 
@@ -47,6 +47,19 @@ def non_finite_names(tensors: Mapping[str, Any]) -> list[str]:
     return [name for name, x in tensors.items() if not finite(x)]
 
 
+def bounded_log_std(raw: th.Tensor, low: float, high: float) -> th.Tensor:
+    """
+    A learned log std kept inside ``(low, high)``: ``low + (high - low) * sigmoid(raw)``. Smooth, so that a std
+    pushed against a bound can still come back (a clamp would stop its gradient for good).
+
+    :param raw: the unbounded parameter
+    :param low: the smallest log std
+    :param high: the largest log std
+    :return: the log std
+    """
+    return low + (high - low) * th.sigmoid(raw)
+
+
 def _first_bad_column(x: th.Tensor) -> int:
     """Index of the first column (last dimension) of ``x`` holding a NaN or inf (call only when there is one)."""
     return int((~th.isfinite(x)).reshape(-1, x.shape[-1]).any(dim=0).nonzero()[0, 0])
@@ -66,6 +79,9 @@ class HybridDistribution(Distribution):
     :param fixed_std: if given, every Gaussian has this standard deviation (the thesis uses 1.0); if ``None`` the
         policy learns a state-independent ``log_std`` per continuous branch
     :param integer_actions: return sampled actions as int64 (for plain Discrete/MultiDiscrete/MultiBinary spaces)
+    :param log_std_bounds: ``(low, high)``: the learned log std is kept inside these bounds, smoothly
+        (:func:`bounded_log_std`; the parameter is then the unbounded pre-image); ``None``: unbounded. Only with a
+        learned std
 
     **Non-finite values** raise :class:`NonFiniteError` instead of spreading: :meth:`proba_distribution` checks the
     logits, means and learned ``log_std`` it is given, :meth:`branch_log_prob` (and so :meth:`log_prob`) the
@@ -80,6 +96,7 @@ class HybridDistribution(Distribution):
         n_continuous: int,
         fixed_std: float | None = None,
         integer_actions: bool = False,
+        log_std_bounds: tuple[float, float] | None = None,
     ):
         super().__init__()
         self.nvec = check_branch_sizes(nvec, "HybridDistribution")
@@ -91,7 +108,17 @@ class HybridDistribution(Distribution):
             raise ValueError(f"fixed_std must be positive, got {fixed_std}")
         if integer_actions and self.n_continuous:
             raise ValueError("integer_actions is only possible without continuous branches")
+        if log_std_bounds is not None:
+            if fixed_std is not None:
+                raise ValueError("log_std_bounds bound a learned std: pass either fixed_std or log_std_bounds")
+            low, high = (float(b) for b in log_std_bounds)
+            if not (math.isfinite(low) and math.isfinite(high) and low < high):
+                raise ValueError(
+                    f"log_std_bounds must be two finite numbers (low, high) with low < high, got {log_std_bounds}"
+                )
+            log_std_bounds = (low, high)
         self.fixed_std = fixed_std
+        self.log_std_bounds = log_std_bounds
         self.integer_actions = integer_actions
         self.n_max = int(self.nvec.max()) if self.n_discrete else 0
         pos = [d * self.n_max + j for d, n in enumerate(self.nvec) for j in range(n)]
@@ -128,14 +155,21 @@ class HybridDistribution(Distribution):
         and the learned ``log_std`` (``None`` when the std is fixed or there is no continuous branch).
 
         :param latent_dim: size of the policy latent
-        :param log_std_init: initial log std of learned Gaussian branches
+        :param log_std_init: initial log std of learned Gaussian branches (with ``log_std_bounds``: strictly inside
+            them; the parameter starts at its pre-image)
         :param hidden: hidden layer sizes of every branch
         :param activation_fn: activation of the branch layers
         """
         heads = BranchHeads(latent_dim, [*self.nvec.tolist(), *([1] * self.n_continuous)], hidden, activation_fn)
         log_std = None
         if self.n_continuous and self.fixed_std is None:
-            log_std = nn.Parameter(th.full((self.n_continuous,), float(log_std_init)), requires_grad=True)
+            init = float(log_std_init)
+            if self.log_std_bounds is not None:
+                low, high = self.log_std_bounds
+                if not low < init < high:
+                    raise ValueError(f"log_std_init={init} must lie strictly inside log_std_bounds={self.log_std_bounds}")
+                init = math.log((init - low) / (high - init))  # the pre-image of bounded_log_std
+            log_std = nn.Parameter(th.full((self.n_continuous,), init), requires_grad=True)
         return heads, log_std
 
     def proba_distribution(
@@ -145,7 +179,8 @@ class HybridDistribution(Distribution):
         :param action_params: either ``(batch, param_dim)`` (every discrete branch's logits, then the Gaussian
             means) or the padded ``(batch, n_branches, max_out)`` output of :meth:`BranchHeads.forward_padded`
             (logits in the first ``nvec[d]`` entries of discrete rows, the mean in entry 0 of continuous rows)
-        :param log_std: learned log std (ignored when ``fixed_std`` is set)
+        :param log_std: learned log std (ignored when ``fixed_std`` is set; with ``log_std_bounds``, its unbounded
+            pre-image)
         :raises NonFiniteError: when a logit, a mean or the learned log std is NaN or infinite
 
         Half-precision parameters (a network run under ``torch.autocast``) are cast to float32 first: the
@@ -183,7 +218,8 @@ class HybridDistribution(Distribution):
         if self.n_continuous:
             self.mean = means
             if learned_log_std is not None:
-                self.log_std = learned_log_std
+                bounds = self.log_std_bounds
+                self.log_std = learned_log_std if bounds is None else bounded_log_std(learned_log_std, *bounds)
             else:
                 self.log_std = th.full((self.n_continuous,), math.log(self.fixed_std or 1.0), device=means.device)
             self.std = self.log_std.exp()

@@ -12,7 +12,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_branching.common.distributions import HybridDistribution, NonFiniteError
+from sb3_branching.common.distributions import HybridDistribution, NonFiniteError, bounded_log_std
 from sb3_branching.common.precision import autocast, check_precision
 from sb3_branching.common.presets import (
     PresetLoadMixin,
@@ -73,6 +73,9 @@ class BranchingPolicy(PresetLoadMixin, ActorCriticPolicy):
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments
     :param fixed_std: a fixed Gaussian std for every continuous branch (thesis: 1.0); ``None`` learns ``log_std``
+    :param log_std_bounds: ``(low, high)`` bounds of a learned log std (smooth, see
+        :func:`~sb3_branching.common.distributions.bounded_log_std`; the ``log_std`` parameter is then the unbounded
+        pre-image, :meth:`branch_std` the std); ``None``: unbounded
     :param branch_net_arch: hidden layers of every branch head (``None``: the preset's)
     :param preset: ``"sb3"`` (SB3's cost) or ``"thesis"`` (thesis 4.3), see above
     :param precision: ``"fp32"`` or ``"bf16"`` (mixed precision, see above)
@@ -107,6 +110,7 @@ class BranchingPolicy(PresetLoadMixin, ActorCriticPolicy):
         branch_net_arch: Sequence[int] | None = None,
         preset: str = "sb3",
         precision: str = "fp32",
+        log_std_bounds: tuple[float, float] | None = None,
     ):
         given = given_arguments(BranchingPolicy.__init__, locals())
         if use_sde:
@@ -133,6 +137,7 @@ class BranchingPolicy(PresetLoadMixin, ActorCriticPolicy):
         self.nvec = nvec
         self.n_continuous = n_continuous
         self.fixed_std = fixed_std
+        self.log_std_bounds = None if log_std_bounds is None else (float(log_std_bounds[0]), float(log_std_bounds[1]))
         self.branch_net_arch = [int(h) for h in layout["branch_net_arch"]]
         super().__init__(
             observation_space,
@@ -157,13 +162,26 @@ class BranchingPolicy(PresetLoadMixin, ActorCriticPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            fixed_std=self.fixed_std, branch_net_arch=self.branch_net_arch, preset=self.preset, precision=self.precision
+            fixed_std=self.fixed_std,
+            branch_net_arch=self.branch_net_arch,
+            preset=self.preset,
+            precision=self.precision,
+            log_std_bounds=self.log_std_bounds,
         )
         return data
 
     @property
     def n_branches(self) -> int:
         return len(self.nvec) + self.n_continuous
+
+    def branch_std(self) -> th.Tensor:
+        """The Gaussian std of each continuous branch, ``(n_continuous,)`` (fixed, or learned and bounded)."""
+        log_std = getattr(self, "log_std", None)
+        if log_std is None:
+            return th.full((self.n_continuous,), float(self.fixed_std or 1.0))
+        with th.no_grad():
+            bounds = self.log_std_bounds
+            return (log_std if bounds is None else bounded_log_std(log_std, *bounds)).exp().detach().cpu()
 
     def _build(self, lr_schedule: Schedule) -> None:
         self._build_mlp_extractor()
@@ -172,6 +190,7 @@ class BranchingPolicy(PresetLoadMixin, ActorCriticPolicy):
             self.n_continuous,
             fixed_std=self.fixed_std,
             integer_actions=not isinstance(self.action_space, spaces.Box),
+            log_std_bounds=self.log_std_bounds,
         )
         self.action_net, log_std = self.action_dist.proba_distribution_net(
             latent_dim=self.mlp_extractor.latent_dim_pi,

@@ -5,7 +5,8 @@
 # MineRL entries: the thesis' values (4.3.3 BPPO, 4.3.4 BPPO_DEMO, 4.3.5 reduced action space): batch 32,
 # gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
 # env), Gaussian std fixed at 1 degree (1/180 in the [-1, 1] encoding), pretraining M = 50,000 steps, c = 2,
-# m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps.
+# m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps and
+# BPPO's grad_clip="per_term" default (see the ViZDoom entries).
 # Doom entries: the values the experiments of benchmarks/RESULTS.md run with; the toy entry is for tests and demos.
 
 sb3_branching/HybridTarget-v0:
@@ -23,32 +24,33 @@ sb3_branching/HybridTarget-v0:
   ent_coef: 0.0
 
 # --- ViZDoom ---------------------------------------------------------------------------------------------------------
-# The entries the experiments of benchmarks/experiments.py run (results: benchmarks/RESULTS.md). The thesis values,
-# except: learned Gaussian std (the "fixed-std" variant is the thesis' std 1), and for the demo variants a shorter
-# pretraining (M = 1000) and lighter interleaving (c = 8, m = 50) because Doom episodes are 50-525 steps long
-# (MineRL's are thousands: c = 2, m = 500 would spend most of the time in behaviour cloning here).
-# Continuous branches act in [-1, 1] (HybridActionWrapper's default): the learned std starts at 1 = 10 degrees per
-# step. The 16k-step runs (benchmarks/results/RESULTS-16k.md) predate normalisation: 1 degree (log_std_init=0 in degrees;
-# in normalised units log_std_init = log(0.1) = -2.303, or HybridActionWrapper with normalize: false).
-# Network: preset="thesis" (thesis 4.3). Rollouts: 8 envs x 128 steps (RESULTS-16k.md: 1 env x 1024 steps; the same
-# rollout size and N x T = 128 x 8 segments, faster per env step); python -m sb3_branching train ... --vec-env subproc
-# steps the 8 games in parallel processes.
+# The entries the experiments of benchmarks/experiments.py run (results: benchmarks/RESULTS.md): the thesis' values
+# (4.3.3, 4.3.4), as the MineRL entries below. Continuous branches act in [-1, 1] (HybridActionWrapper's default):
+# the Doom turn/look deltas span [-10, 10] degrees per step, so the thesis' fixed std of 1 degree is 0.1 here.
+# Not in the thesis (our choices): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), grad_clip (per_term: the
+# policy and the value gradients clipped to max_grad_norm = 0.5 separately; benchmarks/gradient_probe.py measured
+# that SB3's one clip of their sum scales the thesis' mean loss's policy gradient by 0.26 on a fresh network, which
+# halved its update (median |delta theta| / lr of the branch heads 0.47 vs 1.02 per term, joint loss 1.10)).
+# Before issue 30 these entries ran 8 envs x 128 steps, batch 64, a learned std initialised at 1 (the whole range),
+# one shared clip and a lighter demo schedule (M = 1000, c = 8, m = 50): the runs of the 250k campaign before its
+# issue-30 rerun (git history of benchmarks/results/campaign-250k) and of benchmarks/results/RESULTS-16k.md.
 sb3_branching/DoomNavigateDense-v0: &doom-navigate
-  n_timesteps: 200000
+  n_timesteps: 250000
   policy: MultiInputPolicy
   env_wrapper: sb3_branching.HybridActionWrapper
   monitor_kwargs: "dict(info_keywords=('is_success',))"
-  n_envs: 8                 # batched rollouts: 1.14x the env steps/s of 1 env (DummyVecEnv, 1 thread, fp32)
-  n_steps: 128              # per env: rollouts of 8 x 128 = 1024 transitions, N x T = 128 x 8 segments
-  segment_length: 8
-  batch_size: 64
-  n_epochs: 4
+  n_envs: 1                 # one game: N processes are simulated with segment_length (4.2.4)
+  n_steps: 1024             # N x T = 128 x 8
+  segment_length: 8         # T
+  batch_size: 32
+  n_epochs: 4               # not in the thesis
   branch_loss: mean
   learning_rate: !!float 2.5e-4
   gamma: 0.99
   clip_range: 0.2
-  ent_coef: 0.01
-  policy_kwargs: "dict(preset='thesis')"  # the thesis network (4.3): sb3_branching/common/presets.py
+  ent_coef: 0.01            # not in the thesis
+  grad_clip: per_term       # not in the thesis (see above)
+  policy_kwargs: "dict(preset='thesis', fixed_std=0.1)"  # the thesis network (4.3) and std (1 degree = 0.1)
 
 "sb3_branching/DoomNavigateDense-v0:reduced": &doom-navigate-reduced
   <<: *doom-navigate
@@ -56,20 +58,27 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
     - sb3_branching.envs.minerl.ReduceActionDims
     - sb3_branching.HybridActionWrapper
 
-# ablations (thesis 4.2.2): one joint clipped ratio instead of the mean of per-branch losses; std fixed at the
-# thesis' 1 degree: the turn/look deltas span [-10, 10] degrees per step, presented in [-1, 1], so 1 degree is 0.1
+# ablations (thesis 4.2.2): one joint clipped ratio instead of the mean of per-branch losses, and the sum of the
+# per-branch losses (N x the mean: the per-branch structure at the joint loss's gradient scale)
 "sb3_branching/DoomNavigateDense-v0:joint":
   <<: *doom-navigate
   branch_loss: joint
 
-"sb3_branching/DoomNavigateDense-v0:fixed-std":
+"sb3_branching/DoomNavigateDense-v0:sum":
   <<: *doom-navigate
-  policy_kwargs: "dict(preset='thesis', fixed_std=0.1)"
+  branch_loss: sum
+
+# ablation: a learned std instead of the thesis' fixed one, starting at the thesis' 0.1 (log -2.303) and kept
+# within [0.01, 0.5] (log_std_bounds, smooth: std 0.5 is a quarter of the [-1, 1] range, so the Gaussian never covers
+# the whole range as the learned std initialised at 1 of the entries before issue 30 did)
+"sb3_branching/DoomNavigateDense-v0:learned-std":
+  <<: *doom-navigate
+  policy_kwargs: "dict(preset='thesis', log_std_init=-2.303, log_std_bounds=(-4.605, -0.693))"
 
 # ablation (issue 13's default): SB3's MultiInputPolicy-sized network instead of the thesis network
 "sb3_branching/DoomNavigateDense-v0:default-network":
   <<: *doom-navigate
-  policy_kwargs: "dict(preset='sb3')"
+  policy_kwargs: "dict(preset='sb3', fixed_std=0.1)"
 
 # demonstrations: benchmarks/experiments.py records them with the scripted DoomNavigateExpert
 # (or examples/record_demonstrations.py); pass the folder with --demos DIR
@@ -79,10 +88,10 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
         env_name: DoomNavigateDense-v0
-        pretrain_steps: 1000      # M
-        batch_size: 64
-        every_episodes: 8         # c
-        gradient_steps: 50        # m
+        pretrain_steps: 50000     # M
+        batch_size: 32
+        every_episodes: 2         # c
+        gradient_steps: 500       # m
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
   <<: *doom-navigate-reduced
@@ -113,10 +122,10 @@ sb3_branching/DoomAttack-v0: &doom-attack
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
         env_name: DoomAttack-v0
-        pretrain_steps: 1000
-        batch_size: 64
-        every_episodes: 8
-        gradient_steps: 50
+        pretrain_steps: 50000
+        batch_size: 32
+        every_episodes: 2
+        gradient_steps: 500
 
 "sb3_branching/DoomAttack-v0:demo-reduced":
   <<: *doom-attack-reduced
@@ -133,10 +142,10 @@ sb3_branching/DoomChop-v0: &doom-chop
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
         env_name: DoomChop-v0
-        pretrain_steps: 1000
-        batch_size: 64
-        every_episodes: 8
-        gradient_steps: 50
+        pretrain_steps: 50000
+        batch_size: 32
+        every_episodes: 2
+        gradient_steps: 500
 
 "sb3_branching/DoomChop-v0:reduced": &doom-chop-reduced
   <<: *doom-chop

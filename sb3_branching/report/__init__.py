@@ -8,6 +8,8 @@ Reports over training runs: the thesis' episode statistics (4.4: Tables 4.1/4.2)
   (:func:`run_statistics`) and across seeds (:func:`aggregate_statistics`).
 * :mod:`~sb3_branching.report.runs`: :func:`find_runs` walks rl-zoo3 log folders and labels runs generically
   (algorithm + wrappers/callbacks + differing hyperparameters); ``labels=`` gives them other names.
+* :mod:`~sb3_branching.report.progress`: :func:`read_progress_log` reads a run's SB3 logger records
+  (``progress.csv``, ``progress.csv.gz``), for the plots of the policy std and the losses on the demonstrations.
 * :mod:`~sb3_branching.report.tables`, :mod:`~sb3_branching.report.plots`, :func:`write_report` (the report folder,
   what ``python -m sb3_branching report`` writes).
 
@@ -15,7 +17,14 @@ Evaluating a model (playing episodes) is :mod:`sb3_branching.common.evaluation`.
 """
 
 from sb3_branching.report.monitor import MonitorFileError, load_episodes, read_monitor_file
-from sb3_branching.report.plots import plot_reduced_comparison, plot_test_results, plot_training_curves
+from sb3_branching.report.plots import (
+    plot_bc_losses,
+    plot_policy_std,
+    plot_reduced_comparison,
+    plot_test_results,
+    plot_training_curves,
+)
+from sb3_branching.report.progress import ProgressLogError, progress_log_file, read_progress_log
 from sb3_branching.report.runs import RunInfo, find_runs
 from sb3_branching.report.statistics import (
     STAT_COLUMNS,
@@ -30,6 +39,7 @@ from sb3_branching.report.write import write_report
 __all__ = [
     "STAT_COLUMNS",
     "MonitorFileError",
+    "ProgressLogError",
     "RunInfo",
     "aggregate_statistics",
     "best_window_average",
@@ -38,10 +48,14 @@ __all__ = [
     "find_runs",
     "load_episodes",
     "markdown_tables",
+    "plot_bc_losses",
+    "plot_policy_std",
     "plot_reduced_comparison",
     "plot_test_results",
     "plot_training_curves",
+    "progress_log_file",
     "read_monitor_file",
+    "read_progress_log",
     "run_statistics",
     "write_report",
 ]

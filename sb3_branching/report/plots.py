@@ -1,7 +1,9 @@
 """
 Plots like the thesis' Figures 4.7-4.11 (matplotlib's headless ``Agg`` backend): training curves, test box plots,
 original vs reduced action space. Curves are SB3's ``results_plotter`` ones (``ts2xy``, ``window_func``), averaged
-across seeds with a +-1 std band.
+across seeds with a +-1 std band. From the runs' SB3 logger records (``progress.csv``,
+:mod:`~sb3_branching.report.progress`), for auditing the training: the policy's std per continuous branch and the
+losses on the demonstrations, averaged across seeds alike.
 """
 
 from __future__ import annotations
@@ -19,7 +21,27 @@ if TYPE_CHECKING:
 
     from sb3_branching.report.runs import RunInfo
 
-__all__ = ["plot_reduced_comparison", "plot_test_results", "plot_training_curves", "smoothed_curve"]
+__all__ = [
+    "BC_LOSS_PANELS",
+    "STD_KEY",
+    "plot_bc_losses",
+    "plot_policy_std",
+    "plot_reduced_comparison",
+    "plot_test_results",
+    "plot_training_curves",
+    "progress_curve",
+    "smoothed_curve",
+]
+
+#: BPPO's policy std: ``train/std/<branch>`` per continuous branch, or ``train/std`` (their mean, in older logs)
+STD_KEY = "train/std"
+#: the env steps of a logger row
+TIMESTEPS_KEY = "time/total_timesteps"
+#: the panels of :func:`plot_bc_losses`: (title, x key, x label, y key)
+BC_LOSS_PANELS = (
+    ("Pretraining on the demonstrations", "pretrain/gradient_steps", "Pretraining gradient steps", "pretrain/loss"),
+    ("Interleaved behaviour cloning", TIMESTEPS_KEY, "Environment steps", "bc/loss"),
+)
 
 
 def _pyplot() -> Any:
@@ -175,3 +197,105 @@ def plot_reduced_comparison(runs: Sequence[RunInfo], path: str, smooth: int = 10
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(title or f"Original vs reduced action space: {runs[0].env}", fontsize=11)
     return _save(plt, fig, path)
+
+
+def progress_curve(progress: pd.DataFrame | None, x_key: str, y_key: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """
+    One key of a run's progress log against another: the rows that recorded both, in the order they were logged.
+
+    :param progress: the run's progress log (:attr:`~sb3_branching.report.runs.RunInfo.progress`)
+    :param x_key: the x key (e.g. ``time/total_timesteps``)
+    :param y_key: the y key (e.g. ``train/std/steer[0]``)
+    :return: x and y, or ``None`` when no row has both
+    """
+    if progress is None or x_key not in progress.columns or y_key not in progress.columns:
+        return None
+    import pandas as pd
+
+    rows = progress[[x_key, y_key]].apply(pd.to_numeric, errors="coerce").dropna()
+    if not len(rows):
+        return None
+    return rows[x_key].to_numpy(dtype=np.float64), rows[y_key].to_numpy(dtype=np.float64)
+
+
+def _plot_progress_panels(
+    runs: Sequence[RunInfo], panels: Sequence[tuple[str, str, str, str]], path: str, ylabel: str, title: str
+) -> str | None:
+    """One panel per ``(title, x key, x label, y key)`` that some run logged, one line per label (mean across seeds,
+    +-1 std band); ``None`` when no run logged any."""
+    drawn = []
+    for panel in panels:
+        curves: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        for run in runs:
+            curve = progress_curve(run.progress, panel[1], panel[3])
+            if curve is not None:
+                curves.setdefault(run.label, []).append(curve)
+        if curves:
+            drawn.append((panel, curves))
+    if not drawn:
+        return None
+    colors = {label: f"C{i}" for i, label in enumerate(sorted({label for _, c in drawn for label in c}))}
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(drawn), figsize=(max(7.0, 4.8 * len(drawn)), 4.5), squeeze=False)
+    for ax, ((name, _, xlabel, y_key), curves) in zip(axes[0], drawn):
+        positive = True
+        for label, seeds in sorted(curves.items()):
+            x, mean, std = _seed_band(seeds)
+            suffix = f" ({len(seeds)} seeds)" if len(seeds) > 1 else ""
+            ax.plot(x, mean, color=colors[label], label=label + suffix, linewidth=1.4, marker="." if len(x) < 30 else None)
+            if len(seeds) > 1:
+                ax.fill_between(x, mean - std, mean + std, color=colors[label], alpha=0.2, linewidth=0)
+            positive = positive and bool(np.all(np.concatenate([y for _, y in seeds]) > 0))
+        if positive:
+            ax.set_yscale("log")
+        ax.set_title(f"{name}\n({y_key})", fontsize=10)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(title, fontsize=11)
+    return _save(plt, fig, path)
+
+
+def plot_policy_std(runs: Sequence[RunInfo], path: str, title: str | None = None) -> str | None:
+    """
+    The policy's standard deviation against env steps from the runs' progress logs: one panel per continuous branch
+    (``train/std/<branch>``; ``train/std``, the mean over branches, where a log has only that), one line per model,
+    mean across seeds with a +-1 std band. Runs without a progress log or without a std (BDQ, discrete-only
+    policies) are left out.
+
+    :param runs: runs of one env
+    :param path: output PNG file
+    :param title: figure title (default: names the env)
+    :return: ``path``, or ``None`` when no run logged a std
+    """
+    keys = sorted(
+        {
+            str(c)
+            for run in runs
+            if run.progress is not None
+            for c in run.progress.columns
+            if c == STD_KEY or str(c).startswith(STD_KEY + "/")
+        },
+        key=lambda k: (k == STD_KEY, k),
+    )
+    panels = [
+        (k[len(STD_KEY) + 1 :] if k != STD_KEY else "Mean over continuous branches", TIMESTEPS_KEY, "Environment steps", k)
+        for k in keys
+    ]
+    return _plot_progress_panels(runs, panels, path, "Policy std", title or f"Policy std per branch: {runs[0].env}")
+
+
+def plot_bc_losses(runs: Sequence[RunInfo], path: str, title: str | None = None) -> str | None:
+    """
+    The losses on the demonstrations from the runs' progress logs (:data:`BC_LOSS_PANELS`): the pretraining's
+    ``pretrain/loss`` against its gradient steps (BPPO: the behaviour-cloning loss; DQfD: its pretraining loss) and
+    interleaved behaviour cloning's ``bc/loss`` (each phase's mean) against env steps, one line per model, mean
+    across seeds with a +-1 std band. Runs without those keys are left out.
+
+    :param runs: runs of one env
+    :param path: output PNG file
+    :param title: figure title (default: names the env)
+    :return: ``path``, or ``None`` when no run logged either loss
+    """
+    return _plot_progress_panels(runs, BC_LOSS_PANELS, path, "Loss", title or f"Losses on the demonstrations: {runs[0].env}")

@@ -3,7 +3,9 @@ Training runs in rl-zoo3 log folders (``logs/<algo>/<env>_<n>/``) and their gene
 
 A run is a folder holding ``*.monitor.csv`` files, or an rl-zoo3 run folder (``<run>/<env>/args.yml``) without them
 (a run that failed before its env was made). ``<run>/tests/<name>/`` holds test episodes (written by ``enjoy``),
-not runs. A run without a finished episode is *failed*: :func:`find_runs` leaves it out unless asked for it.
+not runs. A run without a finished episode is *failed*: :func:`find_runs` leaves it out unless asked for it. A run's
+SB3 logger records (``progress.csv`` or ``progress.csv.gz``, :mod:`~sb3_branching.report.progress`) are read when it
+has them.
 
 Labels are generic, from the run's saved ``config.yml`` / ``args.yml``: the algorithm (``BPPO``, ``PPO``, ...), then
 ``+ <class>`` for each ``env_wrapper`` other than ``HybridActionWrapper`` and each ``callback`` (e.g.
@@ -18,11 +20,13 @@ from __future__ import annotations
 
 import glob
 import os
+import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from sb3_branching.report.monitor import check_on_error, monitor_files, read_episodes
+from sb3_branching.report.progress import ProgressLogError, progress_log_file, read_progress_log
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -58,6 +62,8 @@ class RunInfo:
     :param tests: test episodes by test name (``<run>/tests/<name>/*.monitor.csv``, written by ``enjoy``)
     :param config: the saved hyperparameters (``config.yml``; empty when there is none)
     :param problems: why files of the run were skipped (unreadable monitor logs, no monitor log at all)
+    :param progress: the SB3 logger records of its training (``progress.csv``), ``None`` when it has none (or an
+        unreadable one, skipped with a warning naming it)
     """
 
     path: str
@@ -70,6 +76,7 @@ class RunInfo:
     tests: dict[str, pd.DataFrame] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
+    progress: pd.DataFrame | None = None
 
     @property
     def label(self) -> str:
@@ -206,6 +213,7 @@ def _read_run(run_dir: str, on_error: str) -> RunInfo:
         run.problems.append(f"args.yml: seed {seed!r} is not an integer")
     run.episodes, problems = _episodes(run_dir, on_error)
     run.problems += problems
+    run.progress = _progress(run_dir)
     for tdir in sorted(glob.glob(os.path.join(run_dir, "tests", "*"))):
         if os.path.isdir(tdir) and monitor_files(tdir):
             episodes, _ = _episodes(tdir, on_error)
@@ -219,6 +227,18 @@ def _episodes(folder: str, on_error: str) -> tuple[pd.DataFrame, list[str]]:
     if not monitor_files(folder):
         return _empty_episodes(), ["no Monitor log (*monitor.csv)"]
     return read_episodes(folder, on_error=on_error)
+
+
+def _progress(run_dir: str) -> pd.DataFrame | None:
+    """The run's progress log, ``None`` when it has none or an unreadable one (skipped with a warning naming it)."""
+    path = progress_log_file(run_dir)
+    if path is None:
+        return None
+    try:
+        return read_progress_log(path)
+    except ProgressLogError as exc:
+        warnings.warn(f"{exc}; not plotted", stacklevel=4)
+        return None
 
 
 def _is_run(folder: str) -> bool:

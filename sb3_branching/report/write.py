@@ -6,7 +6,13 @@ import os
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from sb3_branching.report.plots import plot_reduced_comparison, plot_test_results, plot_training_curves
+from sb3_branching.report.plots import (
+    plot_bc_losses,
+    plot_policy_std,
+    plot_reduced_comparison,
+    plot_test_results,
+    plot_training_curves,
+)
 from sb3_branching.report.runs import find_runs
 from sb3_branching.report.statistics import aggregate_statistics, run_statistics
 from sb3_branching.report.tables import failed_runs_table, markdown_tables
@@ -30,8 +36,11 @@ def write_report(
     """
     Tables and plots across runs and seeds: ``runs.csv`` (one row per run and phase), ``summary.csv`` and
     ``summary.md`` (mean ± std across seeds per model; failed runs listed at the end), ``training_<env>.png``,
-    ``test_<env>.png`` (when runs have test episodes) and ``reduced_<env>.png`` (when models have original and
-    reduced runs).
+    ``test_<env>.png`` (when runs have test episodes), ``reduced_<env>.png`` (when models have original and
+    reduced runs), and from the runs' progress logs (``progress.csv(.gz)``; runs without one are left out)
+    ``std_<env>.png`` (the policy std per branch, :func:`~sb3_branching.report.plots.plot_policy_std`) and
+    ``bc_loss_<env>.png`` (the losses on the demonstrations, :func:`~sb3_branching.report.plots.plot_bc_losses`)
+    when some run logged them.
 
     :param paths: run folders or folders above them (``logs/``)
     :param out_dir: output folder (created)
@@ -67,6 +76,8 @@ def write_report(
         for maybe in (
             plot_test_results(env_runs, os.path.join(out_dir, f"test_{slug}.png")),
             plot_reduced_comparison(env_runs, os.path.join(out_dir, f"reduced_{slug}.png"), smooth=smooth),
+            plot_policy_std(env_runs, os.path.join(out_dir, f"std_{slug}.png")),
+            plot_bc_losses(env_runs, os.path.join(out_dir, f"bc_loss_{slug}.png")),
         ):
             if maybe is not None:
                 files.append(maybe)

@@ -10,6 +10,8 @@ and measured without Minecraft.
 * :mod:`~sb3_branching.envs.vizdoom.grid`: :class:`NavigationGrid` (walkable cells, Dijkstra fields, line of sight)
 * :mod:`~sb3_branching.envs.vizdoom.experts`: :class:`DoomNavigateExpert`, :class:`DoomAttackExpert`,
   :class:`DoomChopExpert` (scripted experts for demonstrations)
+* :mod:`~sb3_branching.envs.vizdoom.wad`: read and write ``.wad`` maps, change a UDMF map's things (the tree of
+  :class:`DoomChopEnv`)
 * :mod:`~sb3_branching.envs.vizdoom.watchdog`: the engine process never outlives the process that owns the env
   (its segments and temporary folder are removed when that process dies, however it dies)
 

@@ -270,11 +270,11 @@ class DoomAttackExpert(_ScriptedExpert):
 class DoomChopExpert(DoomNavigateExpert):
     """
     Scripted expert for :class:`DoomChopEnv`: navigates to the tree as :class:`DoomNavigateExpert` does; once the
-    tree is in sight within ``approach_distance``, it walks (no running) until it would come to rest about
-    ``stand_distance`` from it, braking with ``back`` against Doom's momentum and stepping back when closer than
-    ``min_distance`` (walking into the tree would pick it up and end the episode), turns and looks at the tree's
-    centre, and holds ``attack`` while its aim after this step's turn is well inside the tree's width and the tree is
-    within reach, i.e. on the steps that hit.
+    tree is in sight within ``approach_distance``, it walks (no running) up to the trunk, which is solid: it stops
+    the player (within ``stand_margin`` of :attr:`~DoomChopEnv.touch_distance` the expert stops pressing forward),
+    turns and looks at the tree's centre, and holds ``attack`` while its aim after this step's turn is well inside
+    the tree's width and the tree is within reach, i.e. on the steps that hit (on its way in, and standing against
+    the trunk).
 
     ``expert(env)`` returns a native Dict action for the env's current state (``env`` may be wrapped).
 
@@ -283,49 +283,34 @@ class DoomChopExpert(DoomNavigateExpert):
     :param seed: seed of the noise and unsticking random generator
     """
 
-    #: the approach starts this far from the tree (in sight), and aims to stop this far from it (map units)
+    #: the approach starts this far from the tree (in sight); the expert walks until it is within ``stand_margin``
+    #: of touching the trunk face-on (map units)
     approach_distance = 320.0
-    stand_distance = 80.0
-    min_distance = 56.0
-    #: Doom's friction keeps a walking player sliding for about this many times its last step's displacement
-    slide_factor = 2.5
+    stand_margin = 8.0
     #: fraction of the tree's angular half-width the aim must be within to press attack
     aim_tolerance = 0.5
+    #: attack only from this far inside the reach (map units), which a step's motion cannot undo
+    reach_margin = 16.0
 
     def __init__(self, noise: float = 0.0, seed: int | None = None):
         super().__init__(sprint=True, noise=noise, seed=seed)
-        self._last_position: np.ndarray | None = None
-
-    def reset(self) -> None:
-        """Forget the episode (called automatically when the env starts a new episode)."""
-        super().reset()
-        self._last_position = None
 
     def _check(self, base: gym.Env) -> None:
         if not isinstance(base, DoomChopEnv) or base.navigation is None or base.goal_position is None:
             raise TypeError(f"DoomChopExpert needs a reset DoomChopEnv (possibly wrapped), got {type(base).__name__}")
 
     def _plan(self, env: DoomChopEnv) -> OrderedDict[str, Any]:  # type: ignore[override]
-        assert env.goal_position is not None
-        pos = env.player_position[:2]
-        moved = np.zeros(2) if self._last_position is None else pos - self._last_position
-        self._last_position = pos.copy()
         distance, yaw, pitch = env.aim()
         if distance > self.approach_distance or not env.in_sight():
             return super()._plan(env)
         self._history = []  # the navigation's stuck detection starts again when it takes over
-        toward = (env.goal_position[:2] - pos) / max(distance, 1.0)
-        rest = distance - self.slide_factor * float(moved @ toward)  # where the slide would stop
         action = noop_action()
         turn = float(np.clip(yaw, -env.turn_limit, env.turn_limit))
         look = float(np.clip(pitch, -env.look_limit, env.look_limit))
         action["direction"] = np.array([turn], np.float32)
         action["sightline"] = np.array([look], np.float32)
-        if distance < self.min_distance or rest < self.min_distance:
-            action["back"] = 1
-        elif rest > self.stand_distance and abs(yaw) < 30.0:
-            action["forward"] = 1
-        half_width = math.degrees(math.atan2(env.tree_radius, max(distance, 1.0)))
-        aimed = abs(yaw - turn) < self.aim_tolerance * half_width and abs(pitch - look) < 0.5 * env.pitch_tolerance
-        action["attack"] = int(aimed and distance < env.reach - 16.0)
+        action["forward"] = int(distance > env.touch_distance + self.stand_margin and abs(yaw) < 30.0)
+        aimed = abs(yaw - turn) < self.aim_tolerance * env.tree_half_width(distance)
+        aimed = aimed and abs(pitch - look) < 0.5 * env.pitch_tolerance
+        action["attack"] = int(aimed and distance < env.reach - self.reach_margin)
         return action

@@ -6,13 +6,15 @@ any machine, ``pip install vizdoom`` or the ``.[vizdoom]`` extra):
   MineRL Navigate analog on vizdoom's ``my_way_home.wad`` maze.
 * :class:`DoomAttackEnv` (``sb3_branching/DoomAttack-v0``): the Treechop analog (reward for attacking) on
   ``defend_the_center.wad``.
-* :class:`DoomChopEnv` (``sb3_branching/DoomChop-v0``): the sparse Treechop analog: reach the "tree" in the
-  ``my_way_home.wad`` maze and keep hitting it for several consecutive steps before a log (+1) arrives.
+* :class:`DoomChopEnv` (``sb3_branching/DoomChop-v0``): the sparse Treechop analog: reach the tree (a solid
+  one in place of the goal of the ``my_way_home.wad`` maze) and keep hitting it for several consecutive steps
+  before a log (+1) arrives.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,7 @@ from gymnasium import spaces
 
 from sb3_branching.envs.vizdoom.engine import DoomHybridEnv
 from sb3_branching.envs.vizdoom.grid import NavigationGrid, wrap_degrees
+from sb3_branching.envs.vizdoom.wad import read_wad, replace_udmf_things, write_wad
 
 __all__ = ["DoomAttackEnv", "DoomChopEnv", "DoomNavigateEnv"]
 
@@ -211,20 +214,28 @@ class DoomAttackEnv(DoomHybridEnv):
 class DoomChopEnv(DoomNavigateEnv):
     """
     MineRL Treechop with its sparse reward, on the ViZDoom maze of :class:`DoomNavigateEnv`: a log (+1) only comes
-    after reaching the "tree" and hitting it for ``chop_steps`` consecutive steps, so random play gets (almost)
-    nothing, as on Treechop (thesis 4.4.2), while :class:`DoomAttackEnv` rewards random shots. The tree is the goal
-    object of ``my_way_home.wad`` (the green armor in a dead-end room); the player spawns at a random place and
-    heading in the maze.
+    after reaching the tree and hitting it for ``chop_steps`` consecutive steps, so random play gets (almost)
+    nothing, as on Treechop (thesis 4.4.2), while :class:`DoomAttackEnv` rewards random shots. The player spawns at
+    a random place and heading in the maze.
+
+    **The tree** stands where ``my_way_home.wad`` has its goal (the green armor in a dead-end room): the game plays
+    a copy of the map, written to the game's temporary folder when the game starts, in which that thing is Doom's
+    large brown tree (ZDoom's ``BigTree``, doomednum 54: a solid decoration, radius 32, height 108; the room is 96
+    units wide, so the tree can only be reached from the room's entrance). As a Minecraft trunk, it is an obstacle:
+    walking into it stops the player against it, which is the best place to chop from, and nothing in the map ends
+    the episode there any more (the copy's tree also has no tag, so the map's scripts, which ended the map when the
+    armor was picked up, do not act on it). A map given as ``wad`` without a green armor is played as it is, and
+    then needs its own ``goal_object``.
 
     **Chopping.** A step *hits* the tree when ``attack`` is pressed and, after the step, the tree is within ``reach``
     map units (default 128: MineRL's reach of about 4 blocks at the 32 map units per block of the navigation reward),
     in line of sight, under the crosshair (the yaw error to its centre within its angular half-width,
-    ``atan(tree_radius / distance)``) and in view vertically (the pitch error within ``pitch_tolerance`` degrees).
-    ``chop_steps`` consecutive hits fell a log: reward ``+1``; any step that is not a hit starts the count again (as
-    Minecraft restarts breaking a block when the player stops hitting or looks away). The episode terminates with
-    ``info["is_success"]`` after ``logs`` logs. Walking into the tree picks the armor up, and ``my_way_home.wad``
-    ends the episode: terminated, no reward, not a success (stand back to chop). Episodes are truncated after
-    ``episode_timeout`` tics.
+    :meth:`tree_half_width`, up to 42 degrees when touching the trunk) and in view vertically (the pitch error to the
+    middle of its height within ``pitch_tolerance`` degrees). The reach covers every place where the player touches
+    the trunk (Doom's collision boxes are squares: between :attr:`touch_distance` face-on and about 1.4 times that
+    at a corner). ``chop_steps`` consecutive hits fell a log: reward ``+1``; any step that is not a hit starts the
+    count again (as Minecraft restarts breaking a block when the player stops hitting or looks away). The episode
+    terminates with ``info["is_success"]`` after ``logs`` logs, and is truncated after ``episode_timeout`` tics.
 
     **Observation**: ``Dict({"pov": Box(0, 255, (image_size, image_size, 3), uint8)})``, pixels only, as Treechop's
     (no compass). ``info``: ``is_success``, ``logs`` (felled this episode), ``chop_progress`` (consecutive hits).
@@ -234,16 +245,24 @@ class DoomChopEnv(DoomNavigateEnv):
 
     :param logs: logs to fell for success (the episode's largest return)
     :param chop_steps: consecutive hits per log
-    :param reach: largest distance (map units) from which the tree can be hit
-    :param tree_radius: the tree's radius (map units) for its angular width (the armor's: 20)
+    :param reach: largest distance (map units) from which the tree can be hit; at least ``sqrt(2) *
+        (player_radius + tree_radius)``, so that the tree can be hit from wherever the player touches it
+    :param tree_radius: the tree's radius (map units) for its angular width (default: the ``BigTree``'s, 32)
     :param pitch_tolerance: largest pitch error (degrees) to the tree's centre of a hit
-    :param kwargs: passed to :class:`DoomNavigateEnv` (``goal_object``, ``wad``, ``episode_timeout``, ...; its
-        reward arguments do not apply)
+    :param kwargs: passed to :class:`DoomNavigateEnv` (``wad``, ``episode_timeout``, ...; ``goal_object`` is the
+        tree's object name, ``"BigTree"``; its reward arguments do not apply)
     """
 
-    #: Doom's player view height above the floor, and the height of the tree's centre above its base (map units)
+    #: the doomednum of the map thing the tree replaces (``my_way_home.wad``'s goal, a GreenArmor), and the tree's:
+    #: ZDoom's ``BigTree`` (solid, radius 32, height 108 map units)
+    goal_thing = 2018
+    tree_thing = 54
+    tree_height = 108.0
+    #: Doom's player radius (half the side of its collision square) and view height above the floor (map units)
+    player_radius = 16.0
     eye_height = 41.0
-    tree_center_height = 8.0
+    #: the height above the tree's base of the point the pitch error is measured to (the middle of the tree)
+    tree_center_height = tree_height / 2
     #: walls a line of sight must keep away from (map units): more than the navigation grid's cell diagonal, so that
     #: no wall line between the player and the tree goes unnoticed
     sight_wall_distance = 8.0
@@ -253,7 +272,7 @@ class DoomChopEnv(DoomNavigateEnv):
         logs: int = 3,
         chop_steps: int = 8,
         reach: float = 128.0,
-        tree_radius: float = 20.0,
+        tree_radius: float = 32.0,
         pitch_tolerance: float = 30.0,
         **kwargs: Any,
     ):
@@ -267,6 +286,13 @@ class DoomChopEnv(DoomNavigateEnv):
                 f"reach and tree_radius must be > 0 and pitch_tolerance in (0, 90], got {reach}, {tree_radius}, "
                 f"{pitch_tolerance}"
             )
+        corner = math.sqrt(2.0) * (self.player_radius + tree_radius)
+        if reach < corner:
+            raise ValueError(
+                f"reach must be at least {corner:.1f} (sqrt(2) * (player_radius + tree_radius)) so that the tree can "
+                f"be hit from wherever the player touches it, got {reach}"
+            )
+        kwargs.setdefault("goal_object", "BigTree")
         super().__init__(dense=False, goal_reward=0.0, **kwargs)
         self.logs = int(logs)
         self.chop_steps = int(chop_steps)
@@ -276,6 +302,36 @@ class DoomChopEnv(DoomNavigateEnv):
         self.observation_space = spaces.Dict({"pov": self.pov_space})
         self._felled = 0
         self._progress = 0
+
+    @property
+    def touch_distance(self) -> float:
+        """Distance (map units) between the player's and the tree's centres when the player touches it face-on."""
+        return self.player_radius + self.tree_radius
+
+    def _configure(self, game: Any, vzd: Any) -> None:
+        super()._configure(game, vzd)
+        assert self._tmpdir is not None
+        game.set_doom_scenario_path(self._tree_wad(self._wad_path(vzd), self._tmpdir))
+
+    def _tree_wad(self, wad_path: str, folder: str) -> str:
+        """
+        Write the map with its :attr:`goal_thing` things turned into :attr:`tree_thing` things to ``folder``.
+
+        :param wad_path: the map
+        :param folder: where to write the edited copy
+        :return: the copy's path, or ``wad_path`` when the map has no such thing (or no UDMF ``TEXTMAP``)
+        """
+        kind, lumps = read_wad(wad_path)
+        changed = 0
+        for k, (name, data) in enumerate(lumps):
+            if name == "TEXTMAP":
+                text, n = replace_udmf_things(data.decode("latin-1"), self.goal_thing, self.tree_thing)
+                lumps[k], changed = (name, text.encode("latin-1")), changed + n
+        if not changed:
+            return wad_path
+        path = os.path.join(folder, f"tree_{os.path.basename(wad_path)}")
+        write_wad(path, kind, lumps)
+        return path
 
     def aim(self) -> tuple[float, float, float]:
         """
@@ -291,6 +347,16 @@ class DoomChopEnv(DoomNavigateEnv):
         pitch = math.degrees(math.atan2(drop, max(distance, 1.0)))
         return distance, self.compass(), float(pitch - self.player_pitch)
 
+    def tree_half_width(self, distance: float) -> float:
+        """
+        Angular half-width of the tree's trunk (a circle of ``tree_radius``) seen from its centre's distance.
+
+        :param distance: distance in map units from the tree's centre
+        :return: the angle in degrees from the tree's centre to its edge, ``asin(tree_radius / distance)`` (90 from
+            within the trunk)
+        """
+        return math.degrees(math.asin(min(self.tree_radius / max(distance, 1e-6), 1.0)))
+
     def in_sight(self) -> bool:
         """Whether the straight line from the player to the tree keeps clear of walls."""
         assert self.navigation is not None and self.goal_position is not None
@@ -300,8 +366,7 @@ class DoomChopEnv(DoomNavigateEnv):
     def hits(self) -> bool:
         """Whether ``attack`` pressed now would hit the tree: in reach, in sight, under the crosshair, in view."""
         distance, yaw, pitch = self.aim()
-        half_width = math.degrees(math.atan2(self.tree_radius, max(distance, 1.0)))
-        if distance > self.reach or abs(yaw) > half_width or abs(pitch) > self.pitch_tolerance:
+        if distance > self.reach or abs(yaw) > self.tree_half_width(distance) or abs(pitch) > self.pitch_tolerance:
             return False
         return self.in_sight()
 
@@ -320,7 +385,7 @@ class DoomChopEnv(DoomNavigateEnv):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         _, finished, timeout = self._advance(action)
         reward, success = 0.0, False
-        if finished or self.variable("ARMOR") > 0:  # walked into the tree: the armor is picked up, the map ends
+        if finished:  # the map ended (my_way_home.wad's scripts do not end it once its armor is a tree): no state
             self._progress = 0
             terminated = True
         else:
