@@ -146,7 +146,9 @@ def pretrain(args: argparse.Namespace, demos: Any) -> tuple[dict[str, th.Tensor]
             start = time.perf_counter()
             scratch.pretrain(demos, gradient_steps=args.time_steps, fit_value=fit_value, log_interval=10**9)
             ms.setdefault(fit_value, []).append((time.perf_counter() - start) / args.time_steps * 1e3)
-        print(f"ms per pretraining step (batch 32, {args.time_steps} steps, twice): BC {ms[False]}, BC + critic fit {ms[True]}")
+        print(
+            f"ms per pretraining step (batch 32, {args.time_steps} steps, twice): BC {ms[False]}, BC + critic fit {ms[True]}"
+        )
     memory.dumps.clear()
     start = time.perf_counter()
     model.pretrain(demos, gradient_steps=args.pretrain_steps, batch_size=32, fit_value=True, log_interval=1000)
@@ -160,9 +162,7 @@ def pretrain(args: argparse.Namespace, demos: Any) -> tuple[dict[str, th.Tensor]
     )
     fitted = copy.deepcopy(model.policy.state_dict())
     critic = {id(p) for p in critic_parameters(model.policy)}
-    cold = {
-        name: (init[name] if id(p) in critic else fitted[name]).clone() for name, p in model.policy.named_parameters()
-    }
+    cold = {name: (init[name] if id(p) in critic else fitted[name]).clone() for name, p in model.policy.named_parameters()}
     cold.update({k: v for k, v in fitted.items() if k not in cold})  # buffers
     model.env.close()
     return fitted, cold
@@ -199,10 +199,11 @@ def probe(args: argparse.Namespace, name: str, state: dict[str, th.Tensor]) -> N
         model.train()
         model.logger.dump(model.num_timesteps)
         logged = memory.dumps[n_before] if len(memory.dumps) > n_before else {}
+        keys = ("explained_variance", "value_grad_norm", "policy_grad_norm", "approx_kl", "clip_fraction")
+        ev, g_val, g_pol, kl, clipped = (logged.get(f"train/{key}", np.nan) for key in keys)
         print(
-            f"update {update + 1} ({model.num_timesteps} env steps): EV {logged.get('train/explained_variance', np.nan):.3f}, "
-            f"|g| val {logged.get('train/value_grad_norm', np.nan):.3g}, |g| pol {logged.get('train/policy_grad_norm', np.nan):.3g}; "
-            f"episodes {episodes}"
+            f"update {update + 1} ({model.num_timesteps} env steps): EV {ev:.3f}, |g| val {g_val:.3g}, "
+            f"|g| pol {g_pol:.3g}, approx_kl {kl:.3g}, clip fraction {clipped:.2f}; episodes {episodes}"
         )
     if args.eval_episodes:
         evaluations[f"after {model.num_timesteps} RL steps"] = {
@@ -210,7 +211,8 @@ def probe(args: argparse.Namespace, name: str, state: dict[str, th.Tensor]) -> N
         }
         for when, by_mode in evaluations.items():
             cells = [
-                f"{'deterministic' if d else 'sampled'}: success {e['success']:.2f}, return {e['return']:.1f}, logs {e['logs']:.2f}"
+                f"{'deterministic' if d else 'sampled'}: success {e['success']:.2f}, return {e['return']:.1f}, "
+                f"logs {e['logs']:.2f}"
                 for d, e in by_mode.items()
             ]
             print(f"{when} ({args.eval_episodes} episodes each): " + "; ".join(cells))
@@ -220,7 +222,9 @@ def probe(args: argparse.Namespace, name: str, state: dict[str, th.Tensor]) -> N
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default=ENV_ID)
-    parser.add_argument("--demos", default=None, help="demonstrations root (recorded when absent); default logs/handover/demos")
+    parser.add_argument(
+        "--demos", default=None, help="demonstrations root (recorded when absent); default logs/handover/demos"
+    )
     parser.add_argument("--episodes", type=int, default=30, help="expert episodes to record")
     parser.add_argument("--pretrain-steps", type=int, default=5000)
     parser.add_argument("--time-steps", type=int, default=100, help="steps of the timing runs (0: none)")

@@ -11,7 +11,7 @@ from test_bc import memory_logger, toy_demos
 from toy_helpers import make_toy
 
 from sb3_branching import BPPO
-from sb3_branching.bppo.bc import ValueTrainer, actor_parameters, critic_parameters
+from sb3_branching.bppo.bc import ValueTrainer, actor_parameters, critic_parameters, value_stats
 from sb3_branching.callbacks import LearnFromDemonstrations
 from sb3_branching.common.demonstrations import Demonstrations, complete_episodes, discounted_returns
 from sb3_branching.envs.minerl import record_demonstrations
@@ -72,10 +72,19 @@ def test_value_trainer_moves_only_the_critic_and_fits_the_returns(share):
     assert critic.isdisjoint(id(p) for p in actor_parameters(model.policy))
     for name, p in model.policy.named_parameters():
         assert th.equal(p, before[name]) != (id(p) in critic), name  # every critic parameter moved, nothing else
-        assert p.requires_grad and p.grad is None or id(p) in critic, name  # no gradient reached the actor
-    assert share or any(name.startswith("vf_features_extractor") and id(p) in critic for name, p in model.policy.named_parameters())
+        assert (p.requires_grad and p.grad is None) or id(p) in critic, name  # no gradient reached the actor
+    assert {name for name, p in model.policy.named_parameters() if id(p) in critic} == {
+        "mlp_extractor.value_net.0.weight",
+        "mlp_extractor.value_net.0.bias",
+        "mlp_extractor.value_net.2.weight",
+        "mlp_extractor.value_net.2.bias",
+        "value_net.weight",
+        "value_net.bias",
+    }  # MlpPolicy's flatten extractor has no parameters, shared or not
     assert _value_mse(model, demos) < 0.05 * mse_before
-    assert set(stats) == {"value_loss", "explained_variance"} and stats["explained_variance"] > 0.5
+    assert set(stats) == {"value_loss", "explained_variance"}
+    # the predictions of the fitted critic (before each of 20 more steps) explain the returns
+    assert value_stats(list(trainer.steps(20)))["explained_variance"] > 0.5 > stats["explained_variance"]
 
 
 def test_pretrain_fit_value_leaves_the_actor_as_without_it():
@@ -151,9 +160,97 @@ def test_learn_from_demonstrations_passes_fit_value(tmp_path, fit_value):
     model.set_logger(logger)
     critic = [p.detach().clone() for p in critic_parameters(model.policy)]
     callback = LearnFromDemonstrations(
-        str(tmp_path), "HybridTargetPixels-v0", pretrain_steps=3, batch_size=4, every_episodes=0, fit_value=fit_value, verbose=0
+        str(tmp_path),
+        "HybridTargetPixels-v0",
+        pretrain_steps=3,
+        batch_size=4,
+        every_episodes=0,
+        fit_value=fit_value,
+        verbose=0,
     )
     callback.init_callback(model)
     callback.on_training_start(locals(), globals())  # loads and pretrains, before any RL update
     assert ("pretrain/value_loss" in writer.keys()) == fit_value
     assert all(th.equal(a, b) for a, b in zip(critic, critic_parameters(model.policy))) != fit_value
+
+
+# --- (slow) RL after pretraining keeps the cloned policy, on the ViZDoom tasks ------------------------------------------
+def _success(model: BPPO, env_id: str, n_episodes: int, deterministic: bool) -> np.ndarray:
+    """Per episode from reset seeds ``10_000 + i``: navigation's success (0/1), chop's logs felled."""
+    import gymnasium as gym
+
+    from sb3_branching import HybridActionWrapper
+
+    env = HybridActionWrapper(gym.make(env_id))
+    out = []
+    for i in range(n_episodes):
+        obs, _ = env.reset(seed=10_000 + i)
+        done, info = False, {}
+        while not done:
+            action, _ = model.predict(obs, deterministic=deterministic)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        out.append(float(info["logs"]) if "logs" in info else float(info["is_success"]))
+    env.close()
+    return np.asarray(out)
+
+
+def _thesis_bppo(env_id: str, seed: int) -> BPPO:
+    """BPPO as the ``:demo`` entry of ``bppo.yml`` builds it (the thesis' configuration), logging into memory."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_branching import HybridActionWrapper, zoo
+
+    _, entry = zoo.resolve_hyperparams(str(zoo.default_hyperparams_file("bppo")), env_id, "demo")
+    skip = {"n_timesteps", "policy", "env_wrapper", "monitor_kwargs", "n_envs", "callback"}
+    kwargs = {k: v for k, v in entry.items() if k not in skip}
+    kwargs["policy_kwargs"] = zoo.parse_literal(kwargs["policy_kwargs"])
+    model = BPPO(entry["policy"], HybridActionWrapper(Monitor(gym.make(env_id))), seed=seed, **kwargs)
+    model.set_logger(memory_logger()[0])
+    return model
+
+
+def _demo_fit_value(env_id: str) -> bool:
+    """The ``fit_value`` of the ``:demo`` entry's LearnFromDemonstrations (its default when the entry omits it)."""
+    from sb3_branching import zoo
+
+    _, entry = zoo.resolve_hyperparams(str(zoo.default_hyperparams_file("bppo")), env_id, "demo")
+    (kwargs,) = zoo.demo_callback_kwargs(entry)
+    return bool(kwargs.get("fit_value", True))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="issue 30 item 3 is open: the first BPPO updates after BC leave the trust region (approx_kl 57 on the first "
+    "update, navigation success 0.63 -> 0.00 after 10 updates, with or without fit_value); "
+    "benchmarks/results/issue30/handover.md",
+    strict=False,
+)
+@pytest.mark.parametrize("task", ["DoomNavigateDense-v0", "DoomChop-v0"])
+def test_rl_after_pretraining_keeps_what_bc_learned(tmp_path, task):
+    """The issue-30 handover test: the thesis-configured BPPO pretrained on 30 expert episodes (5,000 BC steps with
+    the entry's ``fit_value``; the entries pretrain 50,000), evaluated on 30 episodes deterministic and 30 sampled
+    before RL and after the first 10,240 RL env steps (10 updates, no interleaved BC): not worse beyond seed noise
+    (two standard errors of the difference of the means)."""
+    pytest.importorskip("vizdoom")
+    from sb3_branching import load_demonstrations
+    from sb3_branching.envs import vizdoom
+
+    env_id = f"sb3_branching/{task}"
+    expert = {"DoomNavigateDense-v0": vizdoom.DoomNavigateExpert, "DoomChop-v0": vizdoom.DoomChopExpert}[task]
+    model = _thesis_bppo(env_id, seed=0)
+    record_demonstrations(model.env.envs[0], expert(seed=1234), 30, tmp_path, task, seed=1234)  # type: ignore[attr-defined]
+    demos = load_demonstrations(tmp_path, task, env=model.env.envs[0])  # type: ignore[attr-defined]
+    fit_value = _demo_fit_value(env_id)
+    model.pretrain(demos, gradient_steps=5000, batch_size=32, log_interval=10**9, fit_value=fit_value)
+    before = {d: _success(model, env_id, 30, d) for d in (True, False)}
+    model.learn(10 * model.n_steps, reset_num_timesteps=False)
+    after = {d: _success(model, env_id, 30, d) for d in (True, False)}
+    for deterministic in (True, False):
+        b, a = before[deterministic], after[deterministic]
+        noise = 2 * np.sqrt(b.var(ddof=1) / len(b) + a.var(ddof=1) / len(a))
+        mode = "deterministic" if deterministic else "sampled"
+        print(f"{task} {mode}: before {b.mean():.3f}, after {a.mean():.3f} (noise {noise:.3f})")
+        assert b.mean() > 0.3, f"{task} {mode}: the pretrained policy is too weak to test the handover ({b.mean():.2f})"
+        assert a.mean() >= b.mean() - max(noise, 0.05), f"{task} {mode}: {b.mean():.3f} before RL, {a.mean():.3f} after"
