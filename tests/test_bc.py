@@ -112,7 +112,8 @@ def test_pretrain_actor_only_and_logging():
     opt_state = {k: {n: t.clone() for n, t in s.items() if th.is_tensor(t)} for k, s in model.policy.optimizer.state.items()}
     actor_before = [p.detach().clone() for p in model.policy.action_net.parameters()]
     demos = toy_demos(5)
-    assert model.pretrain(demos, gradient_steps=20, batch_size=16, log_interval=10, seed=0) is model
+    # fit_value=False: behaviour cloning alone (the critic fit is tests/test_handover.py's)
+    assert model.pretrain(demos, gradient_steps=20, batch_size=16, log_interval=10, seed=0, fit_value=False) is model
     for k, v in model.policy.state_dict().items():
         if "value_net" in k:
             assert th.equal(v, critic[k]), k

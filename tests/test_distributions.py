@@ -190,4 +190,3 @@ def test_policy_with_bounded_std_reports_it_and_saves_the_bounds(tmp_path):
     np.testing.assert_allclose(loaded.policy.branch_std().numpy(), [0.5], rtol=1e-5)
     fixed = PPO(BranchingPolicy, make_toy(), n_steps=16, batch_size=16, policy_kwargs=dict(fixed_std=0.1))
     np.testing.assert_allclose(fixed.policy.branch_std().numpy(), [0.1], rtol=1e-6)
-
