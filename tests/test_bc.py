@@ -333,10 +333,10 @@ def test_interleaved_bc_checks():
         InterleavedBC(toy_demos(1)).init_callback(bdq)
 
 
-# --- LearnFromDemonstrations (the hyperparameter files' demonstration callback) -----------------------------------------
-def test_learn_from_demonstrations_pretrains_then_interleaves(tmp_path):
-    """Loads the dataset, pretrains, and runs InterleavedBC as a child of its CallbackList (SB3 delivers the events)."""
-    env = make_toy(obs_mode="dict", seed=0)  # episodes of 8 steps
+def random_toy_dataset(tmp_path) -> tuple[BPPO, MemoryWriter]:
+    """Two random episodes of the dict-observation toy task (8 steps each) recorded under ``tmp_path`` as
+    ``HybridTargetPixels-v0``, and a small BPPO on that env logging into memory."""
+    env = make_toy(obs_mode="dict", seed=0)
     env.action_space.seed(0)
 
     class Random:
@@ -347,6 +347,13 @@ def test_learn_from_demonstrations_pretrains_then_interleaves(tmp_path):
     model = BPPO("MultiInputPolicy", env, n_steps=16, batch_size=8, n_epochs=1, seed=0)
     logger, writer = memory_logger()
     model.set_logger(logger)
+    return model, writer
+
+
+# --- LearnFromDemonstrations (the hyperparameter files' demonstration callback) -----------------------------------------
+def test_learn_from_demonstrations_pretrains_then_interleaves(tmp_path):
+    """Loads the dataset, pretrains, and runs InterleavedBC as a child of its CallbackList (SB3 delivers the events)."""
+    model, writer = random_toy_dataset(tmp_path)
     callback = LearnFromDemonstrations(
         str(tmp_path), "HybridTargetPixels-v0", pretrain_steps=3, batch_size=4, every_episodes=1, gradient_steps=2, verbose=0
     )

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from test_bc import memory_logger, toy_demos
+from test_bc import memory_logger, random_toy_dataset, toy_demos
 from toy_helpers import make_toy
 
 from sb3_branching import BPPO
@@ -147,17 +147,7 @@ def test_fit_value_needs_a_complete_episode():
 
 @pytest.mark.parametrize("fit_value", [True, False])
 def test_learn_from_demonstrations_passes_fit_value(tmp_path, fit_value):
-    env = make_toy(obs_mode="dict", seed=0)
-    env.action_space.seed(0)
-
-    class Random:
-        def predict(self, obs, deterministic=True):
-            return env.action_space.sample(), None
-
-    record_demonstrations(env, Random(), 2, tmp_path, "HybridTargetPixels-v0", seed=0)
-    model = BPPO("MultiInputPolicy", env, n_steps=16, batch_size=8, n_epochs=1, seed=0)
-    logger, writer = memory_logger()
-    model.set_logger(logger)
+    model, writer = random_toy_dataset(tmp_path)
     critic = [p.detach().clone() for p in critic_parameters(model.policy)]
     callback = LearnFromDemonstrations(
         str(tmp_path),

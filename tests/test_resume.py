@@ -348,14 +348,19 @@ def test_report_reads_compressed_logs(tmp_path) -> None:
         load_episodes(str(tmp_path), on_error="raise")
 
 
-def test_refused_resume_changes_no_log(tmp_path, capsys) -> None:
-    """One log of the checkpoint is gone: the resume is refused before the others are cut back or renamed."""
+def _run_with_a_checkpoint(tmp_path):
+    """A run folder with an (empty) checkpoint at 64 steps and a Monitor log of two episodes; and that log's bytes."""
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "checkpoint-64").mkdir()
     (run_dir / "checkpoint-64" / "model.zip").write_bytes(b"")
     _monitor_log(run_dir / "0.monitor.csv", ["1.0,8,0.5\n", "2.0,8,1.0\n"])
-    before = (run_dir / "0.monitor.csv").read_bytes()
+    return run_dir, (run_dir / "0.monitor.csv").read_bytes()
+
+
+def test_refused_resume_changes_no_log(tmp_path, capsys) -> None:
+    """One log of the checkpoint is gone: the resume is refused before the others are cut back or renamed."""
+    run_dir, before = _run_with_a_checkpoint(tmp_path)
     sizes = {"0.monitor.csv": len(before) - 10, "1.monitor.csv": 20}
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": sizes}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
@@ -368,12 +373,7 @@ def test_refused_resume_changes_no_log(tmp_path, capsys) -> None:
 def test_resume_with_a_broken_progress_log_names_it_and_changes_nothing(tmp_path, capsys) -> None:
     """A progress row whose fields do not match the header (not what SB3's writer leaves): refused before any log is
     cut back or renamed."""
-    run_dir = tmp_path / "run"
-    run_dir.mkdir()
-    (run_dir / "checkpoint-64").mkdir()
-    (run_dir / "checkpoint-64" / "model.zip").write_bytes(b"")
-    _monitor_log(run_dir / "0.monitor.csv", ["1.0,8,0.5\n", "2.0,8,1.0\n"])
-    before = (run_dir / "0.monitor.csv").read_bytes()
+    run_dir, before = _run_with_a_checkpoint(tmp_path)
     (run_dir / PROGRESS_FILE).write_text("time/total_timesteps,train/loss\n32,0.5\n64\n96,0.25\n")
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": {"0.monitor.csv": len(before) - 10}}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))

@@ -25,6 +25,7 @@ import io
 import json
 import os
 import warnings
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 from zlib import error as zlib_error
 
@@ -108,6 +109,31 @@ def _complete_rows(path: str, text: str) -> tuple[float, str, int]:
     return float(t_start), lines[1] + "".join(rows), dropped
 
 
+def read_log_text(path: str, error: Callable[[str, str], Exception]) -> str:
+    """
+    The text of a log file (a Monitor or a progress log), gunzipped when ``path`` ends with ``.gz``.
+
+    :param path: the file
+    :param error: the exception to raise, called with the path and what is wrong
+    :return: the file's text
+    :raises Exception: ``error(path, reason)``, for a file that cannot be read, is not a complete gzip file or is not
+        UTF-8
+    """
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+        if path.endswith(".gz"):
+            try:
+                raw = gzip.decompress(raw)
+            except (OSError, EOFError, zlib_error) as exc:
+                raise error(path, f"not a complete gzip file ({exc})") from None
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(path, f"not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise error(path, f"cannot be read ({exc.strerror or exc})") from None
+
+
 def read_monitor_file(path: str) -> tuple[pd.DataFrame, float]:
     """
     One ``Monitor`` log, checked row by row.
@@ -118,19 +144,7 @@ def read_monitor_file(path: str) -> tuple[pd.DataFrame, float]:
     """
     import pandas as pd
 
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-        if path.endswith(".gz"):
-            try:
-                raw = gzip.decompress(raw)
-            except (OSError, EOFError, zlib_error) as exc:
-                raise MonitorFileError(path, f"not a complete gzip file ({exc})") from None
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MonitorFileError(path, f"not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise MonitorFileError(path, f"cannot be read ({exc.strerror or exc})") from None
+    text = read_log_text(path, MonitorFileError)
     t_start, body, dropped = _complete_rows(path, text.replace("\r\n", "\n"))
     if dropped:
         warnings.warn(f"{path}: last line is incomplete (the process died while writing it); not counted", stacklevel=2)

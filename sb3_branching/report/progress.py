@@ -9,13 +9,12 @@ the plots leave it out.
 
 from __future__ import annotations
 
-import gzip
 import io
 import os
 from typing import TYPE_CHECKING
-from zlib import error as zlib_error
 
 from sb3_branching.common.progress_log import PROGRESS_FILE
+from sb3_branching.report.monitor import read_log_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -59,19 +58,7 @@ def read_progress_log(path: str) -> pd.DataFrame:
     """
     import pandas as pd
 
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-        if path.endswith(".gz"):
-            try:
-                raw = gzip.decompress(raw)
-            except (OSError, EOFError, zlib_error) as exc:
-                raise ProgressLogError(path, f"not a complete gzip file ({exc})") from None
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ProgressLogError(path, f"not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise ProgressLogError(path, f"cannot be read ({exc.strerror or exc})") from None
+    text = read_log_text(path, ProgressLogError)
     text = text[: text.rfind("\n") + 1]  # complete lines only
     if not text.strip():
         return pd.DataFrame()
