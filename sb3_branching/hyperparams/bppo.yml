@@ -92,6 +92,7 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
         batch_size: 32
         every_episodes: 2         # c
         gradient_steps: 500       # m
+        fit_value: true           # not in the thesis: pretraining also fits the critic (RESULTS.md, issue 30)
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
   <<: *doom-navigate-reduced
@@ -126,6 +127,7 @@ sb3_branching/DoomAttack-v0: &doom-attack
         batch_size: 32
         every_episodes: 2
         gradient_steps: 500
+        fit_value: true
 
 "sb3_branching/DoomAttack-v0:demo-reduced":
   <<: *doom-attack-reduced
@@ -146,6 +148,7 @@ sb3_branching/DoomChop-v0: &doom-chop
         batch_size: 32
         every_episodes: 2
         gradient_steps: 500
+        fit_value: true
 
 "sb3_branching/DoomChop-v0:reduced": &doom-chop-reduced
   <<: *doom-chop
@@ -197,6 +200,7 @@ sb3_branching/MineRLNavigateDense-v0: &minerl
         batch_size: 32
         every_episodes: 2         # c
         gradient_steps: 500       # m
+        fit_value: true           # not in the thesis: pretraining also fits the critic (RESULTS.md, issue 30)
 
 "sb3_branching/MineRLNavigateDense-v0:demo-reduced":
   <<: *minerl-reduced
@@ -221,6 +225,7 @@ sb3_branching/MineRLTreechop-v0: &treechop
         batch_size: 32
         every_episodes: 2
         gradient_steps: 500
+        fit_value: true
 
 "sb3_branching/MineRLTreechop-v0:demo-reduced":
   <<: *treechop-reduced
