@@ -5,8 +5,8 @@
 # MineRL entries: the thesis' values (4.3.3 BPPO, 4.3.4 BPPO_DEMO, 4.3.5 reduced action space): batch 32,
 # gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
 # env), Gaussian std fixed at 1 degree (1/180 in the [-1, 1] encoding), pretraining M = 50,000 steps, c = 2,
-# m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps and
-# BPPO's grad_clip="per_term" default (see the ViZDoom entries).
+# m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps,
+# BPPO's grad_clip="per_term" default (see the ViZDoom entries) and fit_value (pretraining also fits the critic).
 # Doom entries: the values the experiments of benchmarks/RESULTS.md run with; the toy entry is for tests and demos.
 
 sb3_branching/HybridTarget-v0:
