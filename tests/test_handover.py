@@ -210,14 +210,17 @@ def _demo_fit_value(env_id: str) -> bool:
     return bool(kwargs.get("fit_value", True))
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    reason="issue 30 item 3 is open: the first BPPO updates after BC leave the trust region (approx_kl 57 on the first "
-    "update, navigation success 0.63 -> 0.00 after 10 updates, with or without fit_value); "
+#: measured on navigation (0.633 -> 0.000 deterministic): strict, so that a fix that passes it must remove the mark
+HANDOVER_OPEN = pytest.mark.xfail(
+    reason="issue 30 item 3 is open: the first BPPO updates after BC leave the trust region (approx_kl 105 on the "
+    "first update, navigation success 0.63 -> 0.00 after 10 updates, with or without fit_value); "
     "benchmarks/results/issue30/handover.md",
-    strict=False,
+    strict=True,
 )
-@pytest.mark.parametrize("task", ["DoomNavigateDense-v0", "DoomChop-v0"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", [pytest.param("DoomNavigateDense-v0", marks=HANDOVER_OPEN), "DoomChop-v0"])
 def test_rl_after_pretraining_keeps_what_bc_learned(tmp_path, task):
     """The issue-30 handover test: the thesis-configured BPPO pretrained on 30 expert episodes (5,000 BC steps with
     the entry's ``fit_value``; the entries pretrain 50,000), evaluated on 30 episodes deterministic and 30 sampled

@@ -44,9 +44,9 @@ GZ_EXT = Monitor.EXT + ".gz"
 REQUIRED_COLUMNS = ("r", "l", "t")
 
 
-class MonitorFileError(LoadMonitorResultsError):
+class FileProblem(Exception):
     """
-    A ``*.monitor.csv`` file that cannot be read; the message starts with the file's path.
+    Base of the errors of a log file that cannot be read: the message starts with the file's path.
 
     :param path: the file
     :param reason: what is wrong with it
@@ -56,6 +56,10 @@ class MonitorFileError(LoadMonitorResultsError):
         super().__init__(f"{path}: {reason}")
         self.path = path
         self.reason = reason
+
+
+class MonitorFileError(FileProblem, LoadMonitorResultsError):
+    """A ``*.monitor.csv`` file that cannot be read (:class:`FileProblem`: ``path``, ``reason``)."""
 
 
 def check_on_error(on_error: str) -> None:

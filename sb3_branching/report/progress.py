@@ -14,7 +14,7 @@ import os
 from typing import TYPE_CHECKING
 
 from sb3_branching.common.progress_log import PROGRESS_FILE
-from sb3_branching.report.monitor import read_log_text
+from sb3_branching.report.monitor import FileProblem, read_log_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -22,18 +22,8 @@ if TYPE_CHECKING:
 __all__ = ["ProgressLogError", "progress_log_file", "read_progress_log"]
 
 
-class ProgressLogError(ValueError):
-    """
-    A progress log that cannot be read; the message starts with the file's path.
-
-    :param path: the file
-    :param reason: what is wrong with it
-    """
-
-    def __init__(self, path: str, reason: str):
-        super().__init__(f"{path}: {reason}")
-        self.path = path
-        self.reason = reason
+class ProgressLogError(FileProblem, ValueError):
+    """A progress log that cannot be read (:class:`~sb3_branching.report.monitor.FileProblem`: ``path``, ``reason``)."""
 
 
 def progress_log_file(run_dir: str) -> str | None:
