@@ -30,6 +30,7 @@ from sb3_branching.common.spaces import hybrid_layout
 __all__ = [
     "BC_LOSSES",
     "BCTrainer",
+    "NoCompleteEpisodeError",
     "ValueTrainer",
     "actor_parameters",
     "bc_rng",
@@ -287,6 +288,10 @@ class BCTrainer:
         return average_stats(list(self.steps(gradient_steps)))
 
 
+class NoCompleteEpisodeError(ValueError):
+    """Demonstrations without one episode that ends with a done: no exact return for :class:`ValueTrainer` to fit."""
+
+
 class ValueTrainer:
     """
     Gradient steps of the critic on the demonstrations' discounted Monte-Carlo returns (MSE), with its own
@@ -314,7 +319,7 @@ class ValueTrainer:
     :param max_grad_norm: gradient clipping (``None``: none)
     :param seed: seed of the mini-batch sampling, or the generator itself
     :param vec_normalize: the ``VecNormalize`` of the env RL trains on, or ``None``
-    :raises ValueError: when no episode of the demonstrations ends with a done (no exact return to fit)
+    :raises NoCompleteEpisodeError: when no episode of the demonstrations ends with a done (no exact return to fit)
     """
 
     def __init__(
@@ -330,9 +335,9 @@ class ValueTrainer:
     ):
         complete = complete_episodes(demonstrations.dones, demonstrations.episode_starts)
         if not complete.any():
-            raise ValueError(
-                "Fitting the value needs at least one complete episode (ending with a done) in the demonstrations; "
-                "pass fit_value=False to pretrain on them"
+            raise NoCompleteEpisodeError(
+                "no episode of the demonstrations ends with a done: fitting the value needs at least one complete "
+                "episode (pass fit_value=False to pretrain on them)"
             )
         self.policy = policy
         self.demonstrations = demonstrations

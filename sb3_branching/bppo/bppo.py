@@ -301,29 +301,28 @@ class BPPO(AtomicSaveMixin, PPO):
         from sb3_branching.bppo.bc import (
             BC_STREAMS,
             BCTrainer,
+            NoCompleteEpisodeError,
             ValueTrainer,
             average_stats,
             bc_rng,
             record_stats,
             value_stats,
         )
-        from sb3_branching.common.demonstrations import complete_episodes
 
         lr = float(self.lr_schedule(1.0)) if learning_rate is None else float(learning_rate)
         rng = bc_rng(seed, self, "pretrain")
         vec_normalize = self.get_vec_normalize_env()
         trainer = BCTrainer(self.policy, demonstrations, batch_size, lr, bc_loss, self.max_grad_norm, rng, vec_normalize)
         critic: ValueTrainer | None = None
-        if fit_value and not complete_episodes(demonstrations.dones, demonstrations.episode_starts).any():
-            warnings.warn(
-                "pretrain(fit_value=True): no episode of the demonstrations ends with a done, the critic is not fitted"
-            )
-        elif fit_value:
+        if fit_value:
             # a stream of its own, so that the BC mini-batches (and the actor) are the same with and without the fit
             value_rng = bc_rng(None, self, "value") if seed is None else np.random.default_rng([seed, BC_STREAMS["value"]])
-            critic = ValueTrainer(
-                self.policy, demonstrations, self.gamma, batch_size, lr, self.max_grad_norm, value_rng, vec_normalize
-            )
+            try:
+                critic = ValueTrainer(
+                    self.policy, demonstrations, self.gamma, batch_size, lr, self.max_grad_norm, value_rng, vec_normalize
+                )
+            except NoCompleteEpisodeError as exc:
+                warnings.warn(f"pretrain(fit_value=True): {exc}; the critic is not fitted", stacklevel=2)
         if getattr(self, "_logger", None) is None:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, "BPPO_pretrain")
         bar = None
