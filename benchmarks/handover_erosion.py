@@ -12,13 +12,17 @@ cached in ``--state``), ``--updates`` BPPO updates of 1024 env steps under each 
 
 Variants: ``full`` (BPPO as configured), ``policy-only`` (the value term's gradient zeroed), ``value-only`` (the
 policy term's zeroed: only the shared trunk moves the actor), ``value-head-only`` (the value term reaches the critic's
-own layers only), ``no-entropy`` (``ent_coef=0``), ``klX`` (``target_kl=X``), ``lrX`` (learning rate ``X``), and
-``pretrained`` (the evaluation of the pretrained network itself, no update).
+own layers only), ``no-entropy`` (``ent_coef=0``), ``klX`` (``target_kl=X``), ``lrX`` (learning rate ``X``),
+``interleavedC:M`` (the thesis' interleaved BC, ``C`` episodes / ``M`` steps, on top of the full update, its BC steps
+at the model's learning rate) and ``pretrained`` (the evaluation of the pretrained network itself, no update);
+``A+B`` combines variants (``lr2.5e-5+interleaved2:500``).
 
 Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/handover_erosion.py --variants pretrained full policy-only value-only
     OMP_NUM_THREADS=1 python benchmarks/handover_erosion.py --variants kl0.02 lr2.5e-5
+    OMP_NUM_THREADS=1 python benchmarks/handover_erosion.py --updates 10 --eval-episodes 30 \
+        --variants pretrained lr2.5e-5 interleaved2:500 lr2.5e-5+interleaved2:500
 """
 
 from __future__ import annotations
@@ -79,8 +83,22 @@ def set_variant(model: BPPO, variant: str) -> None:
             return clip_per_term(params, [actor_loss, critic_loss], model.max_grad_norm)  # type: ignore[return-value]
 
         model._backward = backward  # type: ignore[method-assign]
-    elif variant != "full":
+    elif not variant.startswith("interleaved") and variant != "full":
         raise SystemExit(f"--variants: unknown variant {variant!r}")
+
+
+def interleaved_bc(variant: str, args: argparse.Namespace) -> Any:
+    """``interleavedC:M``: the thesis' interleaved BC (a supervised phase of ``M`` steps after every ``C``
+    finished episodes, on the same demonstrations, no pretraining: the network is already pretrained)."""
+    if not variant.startswith("interleaved"):
+        return None
+    from sb3_branching.callbacks import LearnFromDemonstrations
+
+    every, steps = (int(x) for x in variant[len("interleaved") :].split(":"))
+    name = args.env.split("/")[-1]
+    return LearnFromDemonstrations(
+        args.demos, name, pretrain_steps=0, every_episodes=every, gradient_steps=steps, fit_value=False, verbose=0
+    )
 
 
 def main() -> None:
@@ -108,8 +126,10 @@ def main() -> None:
         model.policy.load_state_dict(state)
         start = time.perf_counter()
         if variant != "pretrained":
-            set_variant(model, variant)
-            model.learn(args.updates * model.n_steps)
+            for part in variant.split("+"):
+                set_variant(model, part)
+            callbacks = [cb for cb in (interleaved_bc(part, args) for part in variant.split("+")) if cb is not None]
+            model.learn(args.updates * model.n_steps, callback=callbacks or None)
         det, sampled = (evaluate(model, args.env, args.eval_episodes, d) for d in (True, False))
         discrete, mse = agreement(model, args.env, demos)
         print(

@@ -8,6 +8,10 @@ Besides the training curves from the Monitor logs, each group's folder gets, fro
 policy std per continuous branch (``train/std/<branch>``, or the mean ``train/std`` of older logs), and
 ``bc_loss_<env>.png``, the demonstration variants' ``pretrain/loss`` and ``bc/loss``, per model, mean over seeds.
 Runs without a progress log (the campaign's earlier runs) are left out of those two plots.
+
+Learning per env step (``NAME-fifths`` blocks, :func:`fifths`): each model's mean training reward in each fifth of its
+runs' env steps, mean over seeds; on navigation with the ablations and ``extra`` (stock PPO + BranchingPolicy), so
+that BPPO is compared step for step with stock PPO on the same network.
 """
 
 from __future__ import annotations
@@ -65,6 +69,11 @@ THESIS_TEST_SUCCESSES = {"BPPO_DEMO": (3, 8), "BDQ_DEMO": (0, 0)}
 SPARSE_TEST_PHASES = {"deterministic": "test:DoomNavigate-v0", "sampled": "test:DoomNavigate-v0-stochastic"}
 #: a block of RESULTS.md that ``report --results FILE`` regenerates: ``<!-- report:NAME -->`` ... ``<!-- /report:NAME -->``
 BLOCK = re.compile(r"(<!-- report:(?P<name>[\w-]+) -->\n)(.*?)(<!-- /report:(?P=name) -->)", re.S)
+#: the caption of the ``NAME-fifths`` blocks (:func:`fifths`)
+FIFTHS_CAPTION = (
+    "Mean training episode reward per fifth of each run's env steps (episodes binned by the env step at which they "
+    "ended), mean over seeds."
+)
 
 
 def model_of(job_name: str) -> str:
@@ -178,6 +187,28 @@ def captions(markdown: str) -> str:
     return re.sub(r"^### (.+)$", r"*\1*", markdown, flags=re.M)
 
 
+def finished(dirs: Sequence[str]) -> list[str]:
+    """The job folders of ``dirs`` that are there and finished (``<job>.done`` beside them)."""
+    return [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
+
+
+def fifths(dirs: Sequence[str]) -> str:
+    """
+    Markdown: :data:`FIFTHS_CAPTION`, then :func:`sb3_branching.report.per_part_table` of the finished runs under the
+    job folders ``dirs`` (the thesis' names), five parts of each run's env steps (its ``-n``,
+    :func:`sb3_branching.report.run_total_steps`).
+
+    :param dirs: job folders (unfinished ones are left out)
+    :return: the caption and tables, ``(no finished runs yet)`` when there are none
+    """
+    from sb3_branching.report import find_runs, per_part_table, run_part_means
+
+    dirs = finished(dirs)
+    runs = find_runs(dirs, labels=thesis_labels(dirs)) if dirs else []
+    table = per_part_table(run_part_means(runs, parts=5))
+    return FIFTHS_CAPTION + "\n\n" + table if table else "(no finished runs yet)"
+
+
 def fill_blocks(path: str, parts: Mapping[str, str]) -> list[str]:
     """
     Regenerate the :data:`BLOCK` s of a Markdown file (``benchmarks/RESULTS.md``) in place: block ``NAME`` gets
@@ -216,7 +247,9 @@ def report(
     :param tasks: the task keys of the job names
     :param results: a Markdown file whose blocks (:func:`fill_blocks`) are regenerated: ``NAME`` (the training
         table of group ``NAME``, e.g. ``nav``, ``chop-reduced``, ``nav-ablation``, with :func:`per_seed`),
-        ``NAME-tests`` (its test tables), ``NAME-thesis`` (:func:`thesis_comparison`), ``wall-times`` and ``status``
+        ``NAME-tests`` (its test tables), ``NAME-thesis`` (:func:`thesis_comparison`), ``TASK-fifths``
+        (:func:`fifths` of group ``TASK``, on ``nav`` with ``nav-ablation``), ``wall-times`` and ``status``; a block
+        that is not in the file is not written there (it is in ``tables.md``)
     :param status: the text of the ``status`` block (what is done, what remains)
     """
     from sb3_branching.report import markdown_tables, write_report
@@ -239,7 +272,7 @@ def report(
         blocks.update({name: "(no finished runs yet)", f"{name}-tests": "(no finished runs yet)"})
         if name in THESIS_TABLES:
             blocks[f"{name}-thesis"] = "(no finished runs yet)"
-        dirs = [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
+        dirs = finished(dirs)
         if not dirs:
             print(f"{name}: no finished runs")
             continue
@@ -254,6 +287,11 @@ def report(
         if name in THESIS_TABLES:
             blocks[f"{name}-thesis"] = thesis_comparison(summary, name)
             parts.append(blocks[f"{name}-thesis"])
+    for task in tasks:
+        # the runs of the task's table (main + extra), on navigation also the ablations (nav-ablation: BPPO + them)
+        dirs = sorted(set(groups[task]) | set(groups.get(f"{task}-ablation", [])))
+        blocks[f"{task}-fifths"] = fifths(dirs)
+        parts.append(f"## {task}-fifths\n\n" + blocks[f"{task}-fifths"] + "\n")
     parts.append("## Wall time per training run (s)\n\n" + blocks["wall-times"] + "\n")
     with open(os.path.join(out, "tables.md"), "w") as fh:
         fh.write("# Tables (written by benchmarks/experiments.py report)\n\n" + "\n".join(parts))

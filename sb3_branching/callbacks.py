@@ -48,6 +48,7 @@ class LearnFromDemonstrations(CallbackList):
               every_episodes: 2       # c
               gradient_steps: 500     # m
               fit_value: true         # pretraining also fits the critic (not in the thesis)
+              learning_rate: 2.5e-4   # of the supervised steps (None: the model's)
 
     :param data_dir: the dataset root (``None``: ``$MINERL_DATA_ROOT``)
     :param env_name: the dataset's env folder (``None``: the training env's id without the ``sb3_branching/`` prefix)
@@ -57,6 +58,10 @@ class LearnFromDemonstrations(CallbackList):
     :param gradient_steps: ``m``: gradient steps of each supervised phase
     :param fit_value: actor-critic models: pretraining also fits the critic on the demonstrations' discounted
         returns (``BPPO.pretrain(fit_value=...)``); ignored by DQfD models
+    :param learning_rate: actor-critic models: learning rate of the supervised steps, pretraining and interleaved
+        phases (``None``: the model's, its initial one for pretraining and its current one in each phase), so that
+        RL can run at a learning rate of its own after behaviour cloning; DQfD models pretrain with their own
+        learning rate and refuse it
     :param load_kwargs: passed to ``load_demonstrations`` (``max_streams``, ``only_successful``, ``frame_skip``, ...)
     :param verbose: verbosity
     :raises ValueError: for a negative count
@@ -71,6 +76,7 @@ class LearnFromDemonstrations(CallbackList):
         every_episodes: int = 2,
         gradient_steps: int = 500,
         fit_value: bool = True,
+        learning_rate: float | None = None,
         load_kwargs: dict[str, Any] | None = None,
         verbose: int = 1,
     ):
@@ -87,6 +93,9 @@ class LearnFromDemonstrations(CallbackList):
         self.every_episodes = int(every_episodes)
         self.gradient_steps = int(gradient_steps)
         self.fit_value = bool(fit_value)
+        if learning_rate is not None and not float(learning_rate) > 0:
+            raise ValueError(f"{type(self).__name__}: learning_rate must be > 0 or None, got {learning_rate}")
+        self.learning_rate = None if learning_rate is None else float(learning_rate)
         self.load_kwargs = dict(load_kwargs or {})
         self.demonstrations: Any = None
 
@@ -121,6 +130,11 @@ class LearnFromDemonstrations(CallbackList):
                 raise ValueError(
                     f"{type(self).__name__}: {algorithm.__name__} keeps the demonstrations in its replay buffer "
                     "(DQfD); interleaved behaviour cloning is for actor-critic models: set every_episodes: 0"
+                )
+            if self.learning_rate is not None:
+                raise ValueError(
+                    f"{type(self).__name__}: {algorithm.__name__} pretrains with its own learning_rate (DQfD); "
+                    "learning_rate is for actor-critic models: leave it out"
                 )
         elif self.pretrain_steps > 0 and not callable(getattr(algorithm, "pretrain", None)):
             raise ValueError(
@@ -166,6 +180,7 @@ class LearnFromDemonstrations(CallbackList):
                     self.demonstrations,
                     gradient_steps=self.pretrain_steps,
                     batch_size=self.batch_size,
+                    learning_rate=self.learning_rate,
                     fit_value=self.fit_value,
                 )
             if self.interleaves:
@@ -175,6 +190,7 @@ class LearnFromDemonstrations(CallbackList):
                         every_episodes=self.every_episodes,
                         gradient_steps=self.gradient_steps,
                         batch_size=self.batch_size,
+                        learning_rate=self.learning_rate,
                     )
                 )
         super()._on_training_start()

@@ -369,6 +369,28 @@ def test_learn_from_demonstrations_pretrains_then_interleaves(tmp_path):
     assert pretrain_only.callbacks == []
 
 
+def test_learn_from_demonstrations_learning_rate_is_the_supervised_steps_own(tmp_path):
+    """``learning_rate`` sets the BC steps' rate (pretraining and the interleaved phases); RL keeps the model's."""
+    from sb3_branching.bppo.bc import actor_parameters
+
+    moves = {}
+    for lr in (1e-12, 1e-2):
+        model, _ = random_toy_dataset(tmp_path / str(lr))
+        start = [p.detach().clone() for p in actor_parameters(model.policy)]
+        callback = LearnFromDemonstrations(
+            str(tmp_path / str(lr)), "HybridTargetPixels-v0", pretrain_steps=5, batch_size=4, every_episodes=1,
+            gradient_steps=2, learning_rate=lr, verbose=0,
+        )  # fmt: skip
+        callback.init_callback(model)
+        callback.on_training_start(locals(), globals())  # pretrains, before any RL update
+        moves[lr] = max(float((p.detach() - q).abs().max()) for p, q in zip(actor_parameters(model.policy), start))
+        (child,) = callback.callbacks
+        assert child.learning_rate == lr and model.learning_rate == 3e-4  # the RL rate is the model's own
+    assert moves[1e-12] < 1e-9 < 1e-4 < moves[1e-2]
+    with pytest.raises(ValueError, match="learning_rate must be > 0 or None, got 0"):
+        LearnFromDemonstrations(learning_rate=0)
+
+
 def test_learn_from_demonstrations_checks_the_algorithm():
     from stable_baselines3 import A2C
 
@@ -377,6 +399,8 @@ def test_learn_from_demonstrations_checks_the_algorithm():
     with pytest.raises(ValueError, match="set every_episodes: 0"):
         LearnFromDemonstrations(every_episodes=2).check_algorithm(BDQ)
     LearnFromDemonstrations(every_episodes=0).check_algorithm(BDQ)
+    with pytest.raises(ValueError, match="BDQ pretrains with its own learning_rate"):
+        LearnFromDemonstrations(every_episodes=0, learning_rate=1e-4).check_algorithm(BDQ)
     with pytest.raises(ValueError, match="A2C has no pretrain"):
         LearnFromDemonstrations(pretrain_steps=1).check_algorithm(A2C)
     LearnFromDemonstrations(pretrain_steps=0).check_algorithm(A2C)  # InterleavedBC alone works with stock A2C

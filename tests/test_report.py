@@ -291,6 +291,123 @@ def test_statistics_across_seeds(logs) -> None:
     assert md.index("training episodes") < md.index("test episodes")
 
 
+def _episodes(rewards, lengths, times=None) -> pd.DataFrame:
+    times = np.arange(1, len(rewards) + 1, dtype=float) if times is None else times
+    return pd.DataFrame({"r": np.asarray(rewards, dtype=float), "l": lengths, "t": np.asarray(times, dtype=float)})
+
+
+def test_per_part_means_hand_computed() -> None:
+    # episodes end at steps 10, 20, 30, 40: halves (0, 20] and (20, 40]
+    four = _episodes([1.0, 2.0, 3.0, 4.0], [10, 10, 10, 10])
+    np.testing.assert_allclose(rp.per_part_means(four, total_steps=40, parts=2), [1.5, 3.5])
+    np.testing.assert_allclose(rp.per_part_means(four, parts=2), [1.5, 3.5])  # default total: the last step (40)
+    np.testing.assert_allclose(rp.per_part_means(four, total_steps=40, parts=4), [1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_allclose(rp.per_part_means(four, total_steps=40, parts=1), [2.5])
+    # the budget was 80 steps: everything ended in the first half, the second is empty
+    out = rp.per_part_means(four, total_steps=80, parts=2)
+    assert out[0] == pytest.approx(2.5) and np.isnan(out[1])
+    # an empty part in the middle: one long episode spans (10, 30]
+    gap = _episodes([1.0, 5.0, 7.0], [10, 20, 10])
+    out = rp.per_part_means(gap, total_steps=40, parts=4)
+    assert out[0] == 1.0 and np.isnan(out[1]) and out[2] == 5.0 and out[3] == 7.0
+    # episodes past the budget (the last rollout of a run that went past -n) count in the last part
+    np.testing.assert_allclose(rp.per_part_means(four, total_steps=30, parts=3), [1.0, 2.0, 3.5])
+    # no episodes: all nan, with and without a total
+    assert np.isnan(rp.per_part_means(_episodes([], []), total_steps=40, parts=3)).all()
+    assert rp.per_part_means(_episodes([], []), parts=3).shape == (3,)
+
+
+def test_per_part_means_orders_episodes_by_time() -> None:
+    # in time order: r=1 (l=30) ends at step 30, r=2 (l=5) at 35, r=3 (l=5) at 40; in row order the steps would be
+    # 5 (r=3), 35 (r=1), 40 (r=2), and the halves of 60 steps 3 | 1.5
+    shuffled = _episodes([3.0, 1.0, 2.0], [5, 30, 5], times=[3.0, 1.0, 2.0])
+    np.testing.assert_allclose(rp.per_part_means(shuffled, total_steps=60, parts=2), [1.0, 2.5])
+    np.testing.assert_allclose(rp.per_part_means(shuffled, total_steps=40, parts=2), [np.nan, 2.0])
+    in_order = _episodes([1.0, 2.0, 3.0], [30, 5, 5])
+    for total, parts in ((60, 2), (40, 4), (None, 3)):
+        np.testing.assert_array_equal(rp.per_part_means(shuffled, total, parts), rp.per_part_means(in_order, total, parts))
+    np.testing.assert_allclose(rp.per_part_means(shuffled, parts=4), [np.nan, np.nan, 1.0, 2.5])  # default total 40
+
+
+def test_per_part_means_errors() -> None:
+    four = _episodes([1.0, 2.0, 3.0, 4.0], [10, 10, 10, 10])
+    with pytest.raises(ValueError, match="parts must be >= 1, got 0"):
+        rp.per_part_means(four, total_steps=40, parts=0)
+    with pytest.raises(ValueError, match="total_steps must be >= 0, got -1"):
+        rp.per_part_means(four, total_steps=-1)
+    with pytest.raises(ValueError, match="no 't' column"):
+        rp.per_part_means(four.drop(columns="t"))
+    with pytest.raises(ValueError, match="parts must be >= 1"):
+        rp.run_part_means([], parts=0)
+
+
+def test_run_part_means_over_seeds_and_the_runs_total_steps(tmp_path) -> None:
+    root = str(tmp_path / "logs")
+    # each run: 50 episodes of 10 steps (ending at steps 10..500) of a budget of n_timesteps=1000 (config.yml)
+    seed0 = _zoo_run(root, "bppo", 1, 0, np.arange(50.0))
+    seed1 = _zoo_run(root, "bppo", 2, 1, np.arange(50.0) + 10.0)
+    _zoo_run(root, "bdq", 1, 0, np.full(50, 7.0))
+    runs = rp.find_runs([root])
+    assert [(r.label, r.seed, rp.run_total_steps(r)) for r in runs] == [("BDQ", 0, 1000), ("BPPO", 0, 1000), ("BPPO", 1, 1000)]
+    frame = rp.run_part_means(runs, parts=4)
+    assert frame.columns.tolist() == ["env", "label", "seeds", "part_1", "part_2", "part_3", "part_4"]
+    assert frame["env"].tolist() == [ENV, ENV] and frame["label"].tolist() == ["BDQ", "BPPO"]
+    assert frame["seeds"].tolist() == [1, 2]
+    bppo = frame.set_index("label").loc["BPPO"]
+    # parts of 250 steps: seed 0 has rewards 0..24 (mean 12) and 25..49 (37) in parts 1, 2; seed 1 22 and 47
+    assert [bppo["part_1"], bppo["part_2"]] == pytest.approx([17.0, 42.0])
+    assert np.isnan(bppo["part_3"]) and np.isnan(bppo["part_4"])  # the logs stop at step 500 of 1000
+    # rl-zoo3's -n (args.yml) overrides config.yml's n_timesteps: parts of 125 steps
+    for run_dir in (seed0, seed1):
+        args_path = os.path.join(run_dir, SLUG, "args.yml")
+        with open(args_path) as fh:
+            args = yaml.load(fh, Loader=yaml.UnsafeLoader)
+        args["n_timesteps"] = 500
+        with open(args_path, "w") as fh:
+            yaml.dump(args, fh)
+    assert [rp.run_total_steps(r) for r in runs] == [1000, 500, 500]
+    bppo = rp.run_part_means(runs, parts=4).set_index("label").loc["BPPO"]
+    # seed 0: 0..11 | 12..24 | 25..36 | 37..49 -> 5.5, 18, 30.5, 43; seed 1: +10
+    assert [bppo[f"part_{k}"] for k in range(1, 5)] == pytest.approx([10.5, 23.0, 35.5, 48.0])
+    # no budget known: the step of the last episode (500 for the BDQ run, whose config says 1000)
+    runs[0].config.pop("n_timesteps")
+    assert rp.run_total_steps(runs[0]) is None
+    bdq = rp.run_part_means(runs, parts=4).set_index("label").loc["BDQ"]
+    assert bdq["seeds"] == 1 and [bdq[f"part_{k}"] for k in range(1, 5)] == [7.0] * 4
+    assert rp.run_part_means([]).empty
+    assert rp.run_part_means([rp.RunInfo(path=root, algo="bppo", env=ENV, model="BPPO")]).empty  # no episodes
+
+
+def test_per_part_table_markdown() -> None:
+    frame = pd.DataFrame(
+        {
+            "env": ["EnvB", "EnvA", "EnvA"],
+            "label": ["BPPO", "BDQ", "PPO"],
+            "seeds": [1, 3, 2],
+            "part_1": [1.0, -2.26, 0.0],
+            "part_2": [np.nan, 10.04, 3.0],
+            "part_3": [2.0, 11.96, 4.5],
+        }
+    )
+    md = rp.per_part_table(frame)
+    assert md.split("\n") == [
+        "### EnvA: mean training reward in each 1/3 of the env steps",
+        "",
+        "| Model | Seeds | part 1/3 | part 2/3 | part 3/3 |",
+        "|---|---|---|---|---|",
+        "| BDQ | 3 | -2.3 | 10.0 | 12.0 |",
+        "| PPO | 2 | 0.0 | 3.0 | 4.5 |",
+        "",
+        "### EnvB: mean training reward in each 1/3 of the env steps",
+        "",
+        "| Model | Seeds | part 1/3 | part 2/3 | part 3/3 |",
+        "|---|---|---|---|---|",
+        "| BPPO | 1 | 1.0 | - | 2.0 |",
+        "",
+    ]
+    assert rp.per_part_table(pd.DataFrame()) == ""
+
+
 @pytest.mark.parametrize(
     "name", sorted(d.name for d in (REPO / "benchmarks" / "results").iterdir() if (d / "runs.csv").is_file())
 )
@@ -490,6 +607,7 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
     experiments = load_benchmark("experiments")
     root, rng = tmp_path / "experiments", np.random.default_rng(1)
     jobs = [("main", "nav-bppo"), ("main", "nav-bppo-demo"), ("main", "nav-ppo-relaxed"), ("reduced", "nav-bppo-reduced")]
+    jobs.append(("ablation", "nav-bppo-joint"))
     for section, job in jobs:
         for seed in (0, 1):
             folder = root / "runs" / section / f"{job}-seed{seed}"
@@ -498,14 +616,16 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
             _zoo_run(str(folder), algo, 1, seed, rng.normal(10, 1, 40), demo=demo, reduced=reduced)
             (folder.parent / f"{folder.name}.done").write_text("1.0\n")
     results = tmp_path / "RESULTS.md"
-    blocks = "".join(f"<!-- report:{n} -->\nold {n}\n<!-- /report:{n} -->\n" for n in ("status", "nav", "nav-tests", "chop"))
+    # no chop-fifths block (nor others the report fills): not written, no error
+    names = ("status", "nav", "nav-tests", "chop", "nav-fifths")
+    blocks = "".join(f"<!-- report:{n} -->\nold {n}\n<!-- /report:{n} -->\n" for n in names)
     results.write_text("# Results\n\nhand-written\n" + blocks + "closing text\n")
     experiments.report(str(root), str(tmp_path / "results"), results=str(results), status="3 of 4 runs are finished")
     tables = (tmp_path / "results" / "tables.md").read_text()
     # RESULTS.md: its blocks regenerated from the runs, the text around them kept
     filled = results.read_text()
     assert filled.startswith("# Results\n\nhand-written\n<!-- report:status -->\n3 of 4 runs are finished\n")
-    assert filled.endswith("<!-- /report:chop -->\nclosing text\n") and "old " not in filled
+    assert filled.endswith("<!-- /report:nav-fifths -->\nclosing text\n") and "old " not in filled
     nav_block = filled[filled.index("<!-- report:nav -->") : filled.index("<!-- /report:nav -->")]
     per_seed = pd.read_csv(tmp_path / "results" / "nav" / "runs.csv").query("label == 'BPPO' and phase == 'train'")
     assert "| BPPO | " in nav_block and "| PPO_RELAXED | " in nav_block and "BPPO (reduced)" not in nav_block
@@ -533,6 +653,19 @@ def test_experiments_report_writes_the_thesis_tables(tmp_path) -> None:
     assert f"ours {first} > {second}; thesis BPPO_DEMO > BPPO > BDQ_DEMO > BDQ; {int(first == 'BPPO_DEMO')} of 1 " in against
     assert "(models not run yet: BDQ_DEMO, BDQ)" in against
     assert (tmp_path / "results" / "nav-reduced" / f"reduced_{SLUG}.png").is_file()
+    # learning per env step: nav's runs (main, extra) and the ablations, not the reduced ones; fifths of each run's
+    # n_timesteps (1000; its 40 episodes of 10 steps end by step 400: in the first two fifths)
+    fifths = filled[filled.index("<!-- report:nav-fifths -->") : filled.index("<!-- /report:nav-fifths -->")]
+    assert "\nMean training episode reward per fifth of each run's env steps (episodes binned by the env step" in fifths
+    assert "\n*sb3_branching/DoomNavigateDense-v0: mean training reward in each 1/5 of the env steps*\n" in fifths
+    assert "| Model | Seeds | part 1/5 | part 2/5 | part 3/5 | part 4/5 | part 5/5 |" in fifths
+    rows = [line for line in fifths.splitlines() if line.startswith("| ") and not line.startswith("| Model")]
+    assert [row.split(" | ")[0] for row in rows] == ["| BPPO", "| BPPO (joint loss)", "| BPPO_DEMO", "| PPO_RELAXED"]
+    bppo = rp.find_runs([str(root / "runs" / "main" / f"nav-bppo-seed{seed}") for seed in (0, 1)])
+    halves = [np.mean([run.episodes["r"].iloc[part * 20 : (part + 1) * 20].mean() for run in bppo]) for part in (0, 1)]
+    assert rows[0] == f"| BPPO | 2 | {halves[0]:.1f} | {halves[1]:.1f} | - | - | - |"
+    assert "## nav-fifths\n\n" + fifths.split("\n", 1)[1].replace("*", "") in tables.replace("### ", "")
+    assert "## chop-fifths\n\n(no finished runs yet)\n" in tables
 
 
 def test_results_blocks_with_an_unknown_name_are_refused_and_the_file_is_kept(tmp_path) -> None:

@@ -6,7 +6,9 @@
 # gamma 0.99, lr 2.5e-4, clip 0.2, T = 8 steps per segment, N = 128 segments (n_steps = N x T = 1024 in one
 # env), Gaussian std fixed at 1 degree (1/180 in the [-1, 1] encoding), pretraining M = 50,000 steps, c = 2,
 # m = 500. Not in the thesis (our choice): n_epochs, ent_coef, gae_lambda (SB3 default 0.95), n_timesteps,
-# BPPO's grad_clip="per_term" default (see the ViZDoom entries) and fit_value (pretraining also fits the critic).
+# BPPO's grad_clip="per_term" default (see the ViZDoom entries), fit_value (pretraining also fits the critic) and
+# the demo entries' RL learning rate 2.5e-5 after BC (thesis 2.5e-4; BC keeps 2.5e-4: see the Doom demo note;
+# measured on Doom with std 0.1, not on MineRL, whose std of 1/180 makes a step of the mean cost more KL still).
 # Doom entries: the values the experiments of benchmarks/RESULTS.md run with; the toy entry is for tests and demos.
 
 sb3_branching/HybridTarget-v0:
@@ -80,10 +82,18 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
   <<: *doom-navigate
   policy_kwargs: "dict(preset='sb3', fixed_std=0.1)"
 
+# BPPO_DEMO's handover (issue 30, benchmarks/results/issue30/handover.md): BC runs at the thesis' learning rate
+# 2.5e-4 (the callback's learning_rate), RL after it at 2.5e-5, not the thesis' 2.5e-4. Measured on navigation from
+# 5,000 BC steps: at 2.5e-4 one Adam step of RL moves the cloned policy by approx_kl 2.3 and the first update by 105
+# (from scratch the thesis configuration's first updates are 0.07-0.16), and 10 updates end at deterministic success
+# 0.00 from 0.63 (0.47 with the thesis' interleaved BC); at 2.5e-5 the updates stay at 0.06-0.54. These entries
+# (tests/test_handover.py, 10 updates with the interleaved BC): navigation success 0.63 -> 0.60 deterministic,
+# 0.63 -> 0.73 sampled; chop logs per episode 1.10 -> 1.43 and 0.10 -> 0.33.
 # demonstrations: benchmarks/experiments.py records them with the scripted DoomNavigateExpert
 # (or examples/record_demonstrations.py); pass the folder with --demos DIR
 "sb3_branching/DoomNavigateDense-v0:demo":
   <<: *doom-navigate
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: &doom-navigate-demo
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT)
@@ -93,9 +103,11 @@ sb3_branching/DoomNavigateDense-v0: &doom-navigate
         every_episodes: 2         # c
         gradient_steps: 500       # m
         fit_value: true           # not in the thesis: pretraining also fits the critic (RESULTS.md, issue 30)
+        learning_rate: !!float 2.5e-4   # BC (pretraining and interleaved phases): the thesis'
 
 "sb3_branching/DoomNavigateDense-v0:demo-reduced":
   <<: *doom-navigate-reduced
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *doom-navigate-demo
 
 # training on the sparse task itself: not part of the measured experiments (the thesis trains on the dense one)
@@ -104,6 +116,7 @@ sb3_branching/DoomNavigate-v0:
 
 "sb3_branching/DoomNavigate-v0:demo":
   <<: *doom-navigate
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *doom-navigate-demo
 
 sb3_branching/DoomAttack-v0: &doom-attack
@@ -119,6 +132,7 @@ sb3_branching/DoomAttack-v0: &doom-attack
 # demonstrations of the scripted DoomAttackExpert (benchmarks/experiments.py records them)
 "sb3_branching/DoomAttack-v0:demo":
   <<: *doom-attack
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: &doom-attack-demo
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
@@ -128,9 +142,11 @@ sb3_branching/DoomAttack-v0: &doom-attack
         every_episodes: 2
         gradient_steps: 500
         fit_value: true
+        learning_rate: !!float 2.5e-4   # BC (pretraining and interleaved phases): the thesis'
 
 "sb3_branching/DoomAttack-v0:demo-reduced":
   <<: *doom-attack-reduced
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *doom-attack-demo
 
 # the sparse Treechop analogue: +1 per log after 8 consecutive hits on the tree (DoomChopExpert's demonstrations)
@@ -140,6 +156,7 @@ sb3_branching/DoomChop-v0: &doom-chop
 
 "sb3_branching/DoomChop-v0:demo":
   <<: *doom-chop
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: &doom-chop-demo
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
@@ -149,6 +166,7 @@ sb3_branching/DoomChop-v0: &doom-chop
         every_episodes: 2
         gradient_steps: 500
         fit_value: true
+        learning_rate: !!float 2.5e-4   # BC (pretraining and interleaved phases): the thesis'
 
 "sb3_branching/DoomChop-v0:reduced": &doom-chop-reduced
   <<: *doom-chop
@@ -158,6 +176,7 @@ sb3_branching/DoomChop-v0: &doom-chop
 
 "sb3_branching/DoomChop-v0:demo-reduced":
   <<: *doom-chop-reduced
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *doom-chop-demo
 
 # --- MineRL (thesis values) -------------------------------------------------------------------------------------------
@@ -192,6 +211,7 @@ sb3_branching/MineRLNavigateDense-v0: &minerl
 
 "sb3_branching/MineRLNavigateDense-v0:demo":
   <<: *minerl
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: &minerl-demo-navigate
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null            # --demos DIR (else $MINERL_DATA_ROOT): the MineRL dataset root
@@ -201,9 +221,11 @@ sb3_branching/MineRLNavigateDense-v0: &minerl
         every_episodes: 2         # c
         gradient_steps: 500       # m
         fit_value: true           # not in the thesis: pretraining also fits the critic (RESULTS.md, issue 30)
+        learning_rate: !!float 2.5e-4   # BC (pretraining and interleaved phases): the thesis'
 
 "sb3_branching/MineRLNavigateDense-v0:demo-reduced":
   <<: *minerl-reduced
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *minerl-demo-navigate
 
 sb3_branching/MineRLNavigate-v0:
@@ -217,6 +239,7 @@ sb3_branching/MineRLTreechop-v0: &treechop
 
 "sb3_branching/MineRLTreechop-v0:demo":
   <<: *treechop
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: &minerl-demo-treechop
     - sb3_branching.callbacks.LearnFromDemonstrations:
         data_dir: null
@@ -226,7 +249,9 @@ sb3_branching/MineRLTreechop-v0: &treechop
         every_episodes: 2
         gradient_steps: 500
         fit_value: true
+        learning_rate: !!float 2.5e-4   # BC (pretraining and interleaved phases): the thesis'
 
 "sb3_branching/MineRLTreechop-v0:demo-reduced":
   <<: *treechop-reduced
+  learning_rate: !!float 2.5e-5   # RL after BC: not the thesis' 2.5e-4 (see the demo note above)
   callback: *minerl-demo-treechop

@@ -1,4 +1,5 @@
-"""Markdown tables like the thesis' Tables 4.1/4.2 (mean ± std across seeds), and the list of failed runs."""
+"""Markdown tables like the thesis' Tables 4.1/4.2 (mean ± std across seeds), the mean training reward per part of
+the runs' env steps, and the list of failed runs."""
 
 from __future__ import annotations
 
@@ -7,14 +8,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sb3_branching.report.statistics import STAT_COLUMNS
+from sb3_branching.report.statistics import STAT_COLUMNS, part_columns
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from sb3_branching.report.runs import RunInfo
 
-__all__ = ["failed_runs_table", "markdown_tables"]
+__all__ = ["failed_runs_table", "markdown_tables", "per_part_table"]
 
 _STAT_TITLES = {
     "mean": "Mean reward",
@@ -73,6 +74,32 @@ def markdown_tables(summary: pd.DataFrame, window: int = 100) -> str:
                 if c != "episodes"
             ]
             lines.append(f"| {row['label']} | " + " | ".join(cells) + f" | {row['episodes_mean']:.0f} | {int(row['seeds'])} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def per_part_table(parts_frame: pd.DataFrame) -> str:
+    """
+    Markdown tables of learning per env step: one table per env, one row per model, the mean training reward over
+    seeds in each part of the runs' env steps (``part 1/5`` ... ``part 5/5``), to one decimal (``-`` for a part no
+    seed has an episode in).
+
+    :param parts_frame: the output of :func:`~sb3_branching.report.statistics.run_part_means`
+    :return: Markdown text (empty for an empty frame)
+    """
+    if parts_frame.empty:
+        return ""
+    columns = part_columns(parts_frame)
+    titles = [f"part {k}/{len(columns)}" for k in range(1, len(columns) + 1)]
+    lines: list[str] = []
+    for env in sorted({str(env) for env in parts_frame["env"]}):
+        group = parts_frame[parts_frame["env"] == env]
+        lines += [f"### {env}: mean training reward in each 1/{len(columns)} of the env steps", ""]
+        lines.append("| Model | Seeds | " + " | ".join(titles) + " |")
+        lines.append("|---" * (len(titles) + 2) + "|")
+        for _, row in group.iterrows():
+            cells = [f"{row[c]:.1f}" if np.isfinite(row[c]) else "-" for c in columns]
+            lines.append(f"| {row['label']} | {int(row['seeds'])} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
