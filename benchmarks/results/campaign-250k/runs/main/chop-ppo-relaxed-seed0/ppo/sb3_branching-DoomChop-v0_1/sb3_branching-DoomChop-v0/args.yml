@@ -2,7 +2,7 @@
 - - - algo
     - ppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_r4im81j5.yml
+    - /tmp/sb3_branching_hyperparams_f1jbozqj.yml
   - - device
     - auto
   - - env
