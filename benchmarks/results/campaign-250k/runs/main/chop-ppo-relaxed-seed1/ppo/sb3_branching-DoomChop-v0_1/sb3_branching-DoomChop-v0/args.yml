@@ -2,7 +2,7 @@
 - - - algo
     - ppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_m549yts1.yml
+    - /tmp/sb3_branching_hyperparams_exd0fahl.yml
   - - device
     - auto
   - - env
