@@ -2,7 +2,7 @@
 - - - algo
     - ppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_tbdn1xw2.yml
+    - /tmp/sb3_branching_hyperparams_ivgilzwu.yml
   - - device
     - auto
   - - env
