@@ -192,19 +192,16 @@ def finished(dirs: Sequence[str]) -> list[str]:
     return [d for d in dirs if os.path.isdir(d) and os.path.exists(d + ".done")]
 
 
-def fifths(dirs: Sequence[str]) -> str:
+def fifths(runs: Sequence[Any]) -> str:
     """
-    Markdown: :data:`FIFTHS_CAPTION`, then :func:`sb3_branching.report.per_part_table` of the finished runs under the
-    job folders ``dirs`` (the thesis' names), five parts of each run's env steps (its ``-n``,
-    :func:`sb3_branching.report.run_total_steps`).
+    Markdown: :data:`FIFTHS_CAPTION`, then :func:`sb3_branching.report.per_part_table` of ``runs``, five parts of
+    each run's env steps (its ``-n``, :func:`sb3_branching.report.run_total_steps`).
 
-    :param dirs: job folders (unfinished ones are left out)
+    :param runs: the runs (``RunInfo``, as the groups' reports loaded them, with the thesis' names)
     :return: the caption and tables, ``(no finished runs yet)`` when there are none
     """
-    from sb3_branching.report import find_runs, per_part_table, run_part_means
+    from sb3_branching.report import per_part_table, run_part_means
 
-    dirs = finished(dirs)
-    runs = find_runs(dirs, labels=thesis_labels(dirs)) if dirs else []
     table = per_part_table(run_part_means(runs, parts=5))
     return FIFTHS_CAPTION + "\n\n" + table if table else "(no finished runs yet)"
 
@@ -268,6 +265,7 @@ def report(
         glob.glob(os.path.join(runs, "main", "nav-bppo-seed*")) + glob.glob(os.path.join(runs, "ablation", "nav-*"))
     )
     parts, blocks = [], {"wall-times": wall_times(root), "status": status}
+    loaded: dict[str, dict[str, Any]] = {}  # group -> run folder -> RunInfo, for the fifths (read once)
     for name, dirs in groups.items():
         blocks.update({name: "(no finished runs yet)", f"{name}-tests": "(no finished runs yet)"})
         if name in THESIS_TABLES:
@@ -277,6 +275,7 @@ def report(
             print(f"{name}: no finished runs")
             continue
         result = write_report(dirs, os.path.join(out, name), smooth=20, labels=thesis_labels(dirs))
+        loaded[name] = {run.path: run for run in result["runs"]}
         print(f"{name}: {len(result['runs'])} runs, {len(result['failed'])} failed -> {os.path.join(out, name)}")
         with open(os.path.join(out, name, "summary.md")) as fh:
             parts.append(f"## {name}\n\n" + fh.read().split("\n", 1)[1].strip() + "\n")
@@ -289,8 +288,8 @@ def report(
             parts.append(blocks[f"{name}-thesis"])
     for task in tasks:
         # the runs of the task's table (main + extra), on navigation also the ablations (nav-ablation: BPPO + them)
-        dirs = sorted(set(groups[task]) | set(groups.get(f"{task}-ablation", [])))
-        blocks[f"{task}-fifths"] = fifths(dirs)
+        runs = {**loaded.get(task, {}), **loaded.get(f"{task}-ablation", {})}
+        blocks[f"{task}-fifths"] = fifths([runs[path] for path in sorted(runs)])
         parts.append(f"## {task}-fifths\n\n" + blocks[f"{task}-fifths"] + "\n")
     parts.append("## Wall time per training run (s)\n\n" + blocks["wall-times"] + "\n")
     with open(os.path.join(out, "tables.md"), "w") as fh:

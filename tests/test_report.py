@@ -365,6 +365,7 @@ def test_run_part_means_over_seeds_and_the_runs_total_steps(tmp_path) -> None:
         args["n_timesteps"] = 500
         with open(args_path, "w") as fh:
             yaml.dump(args, fh)
+    runs = rp.find_runs([root])  # a run's args.yml is read when it is loaded
     assert [rp.run_total_steps(r) for r in runs] == [1000, 500, 500]
     bppo = rp.run_part_means(runs, parts=4).set_index("label").loc["BPPO"]
     # seed 0: 0..11 | 12..24 | 25..36 | 37..49 -> 5.5, 18, 30.5, 43; seed 1: +10

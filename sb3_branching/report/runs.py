@@ -61,6 +61,7 @@ class RunInfo:
     :param episodes: training episodes (see :func:`~sb3_branching.report.monitor.load_episodes`)
     :param tests: test episodes by test name (``<run>/tests/<name>/*.monitor.csv``, written by ``enjoy``)
     :param config: the saved hyperparameters (``config.yml``; empty when there is none)
+    :param args: the saved command-line arguments (``args.yml``; empty when there is none)
     :param problems: why files of the run were skipped (unreadable monitor logs, no monitor log at all)
     :param progress: the SB3 logger records of its training (``progress.csv``), ``None`` when it has none (or an
         unreadable one, skipped with a warning naming it)
@@ -75,6 +76,7 @@ class RunInfo:
     episodes: pd.DataFrame = field(default_factory=_empty_episodes)
     tests: dict[str, pd.DataFrame] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
+    args: dict[str, Any] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     progress: pd.DataFrame | None = None
 
@@ -206,7 +208,7 @@ def _read_run(run_dir: str, on_error: str) -> RunInfo:
         env = base.rsplit("_", 1)[0] if base.rsplit("_", 1)[-1].isdigit() else base
     model, reduced = model_name(algo, config)
     seed = args.get("seed")
-    run = RunInfo(path=run_dir, algo=algo, env=str(env), model=model, reduced=reduced, config=config)
+    run = RunInfo(path=run_dir, algo=algo, env=str(env), model=model, reduced=reduced, config=config, args=args)
     try:
         run.seed = None if seed is None else int(seed)
     except (TypeError, ValueError):

@@ -229,16 +229,14 @@ def _positive_int(value: Any) -> int | None:
 def run_total_steps(run: RunInfo) -> int | None:
     """
     The env steps a run was started for, as rl-zoo3 decides them: its ``-n`` (``n_timesteps`` of the run's
-    ``args.yml``) when positive, else the ``n_timesteps`` hyperparameter (:attr:`RunInfo.config`, ``config.yml``:
-    the hyperparameter file's value, which ``-n`` overrides without changing the saved file).
+    ``args.yml``, :attr:`RunInfo.args`) when positive, else the ``n_timesteps`` hyperparameter
+    (:attr:`RunInfo.config`, ``config.yml``: the hyperparameter file's value, which ``-n`` overrides without changing
+    the saved file).
 
     :param run: a run
     :return: the steps, ``None`` when neither file gives them
     """
-    from sb3_branching.report.runs import load_run_config
-
-    _, args = load_run_config(run.path)
-    for value in (args.get("n_timesteps"), run.config.get("n_timesteps")):
+    for value in (run.args.get("n_timesteps"), run.config.get("n_timesteps")):
         steps = _positive_int(value)
         if steps is not None:
             return steps
