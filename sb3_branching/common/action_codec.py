@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_branching.common.binding import OneOfNode, bound_branch_names, branch_bindings_of, leaf_names_under, resolve_bind
-from sb3_branching.common.spaces import MAX_BRANCH_SIZE, HybridBox
+from sb3_branching.common.spaces import MAX_BRANCH_SIZE, AffineMap, HybridBox, check_float32_range
 
 __all__ = ["ActionCodec", "BindSpec", "BoundsSpec"]
 
@@ -35,7 +35,7 @@ class _Leaf:
     shape: tuple[int, ...]
     nvec: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    low: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    low: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))  # exact, in the leaf's dtype
     high: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
     index: slice = field(default_factory=lambda: slice(0, 0))
     path: str = "action"  # where the leaf sits in the native space, e.g. "action['move']['forward']"
@@ -118,18 +118,21 @@ def _continuous_bounds(
     name: str, space: spaces.Box, bounds: tuple[Any, Any] | None, fill: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     """
-    The float32 bounds of a continuous Box leaf. ``bounds`` from a mapping (``fill=False``) replace the leaf's own
-    and must lie within them (narrowing only); the one ``(low, high)`` pair for every unbounded leaf
-    (``fill=True``) replaces only the infinite sides.
+    The bounds of a continuous Box leaf, exact in the leaf's own dtype (float64 bounds stay float64). ``bounds`` from
+    a mapping (``fill=False``) replace the leaf's own and must lie within them (narrowing only); the one
+    ``(low, high)`` pair for every unbounded leaf (``fill=True``) replaces only the infinite sides. Both are cast to
+    the leaf's dtype first, so that every value between them is one the leaf's space contains.
     """
     shape = tuple(space.shape)
-    own_low = space.low.astype(np.float32).reshape(-1)
-    own_high = space.high.astype(np.float32).reshape(-1)
+    dtype = space.dtype if np.issubdtype(space.dtype, np.floating) else np.dtype(np.float32)
+    own_low = space.low.astype(dtype).reshape(-1)
+    own_high = space.high.astype(dtype).reshape(-1)
     low, high = own_low, own_high
     if bounds is not None:
         try:
-            low = np.broadcast_to(np.asarray(bounds[0], dtype=np.float64), shape).reshape(-1).astype(np.float32)
-            high = np.broadcast_to(np.asarray(bounds[1], dtype=np.float64), shape).reshape(-1).astype(np.float32)
+            with np.errstate(over="ignore"):  # a bound beyond a float16 leaf's range: refused as unbounded below
+                low = np.broadcast_to(np.asarray(bounds[0], dtype=np.float64), shape).reshape(-1).astype(dtype)
+                high = np.broadcast_to(np.asarray(bounds[1], dtype=np.float64), shape).reshape(-1).astype(dtype)
         except (ValueError, TypeError, IndexError) as exc:
             raise ValueError(
                 f"continuous_bounds for '{name}' must be a (low, high) pair of scalars or arrays of shape {shape}, "
@@ -138,7 +141,7 @@ def _continuous_bounds(
         if fill:
             low = np.where(np.isfinite(own_low), own_low, low)
             high = np.where(np.isfinite(own_high), own_high, high)
-        elif np.any(low < own_low) or np.any(high > own_high):  # compared in float32, the leaf's own precision
+        elif np.any(low < own_low) or np.any(high > own_high):  # compared in the leaf's own dtype
             raise ValueError(
                 f"continuous_bounds for '{name}' ({_fmt_bound(low)}, {_fmt_bound(high)}) fall outside the leaf's own "
                 f"bounds [{_fmt_bound(own_low)}, {_fmt_bound(own_high)}] ({space}): they may narrow a bounded leaf, "
@@ -147,10 +150,11 @@ def _continuous_bounds(
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
         raise ValueError(
             f"Action leaf '{name}' ({space}) has unbounded coordinates: a Gaussian branch needs finite bounds "
-            "(they also define its [-1, 1] encoding). "
-            f"Pass continuous_bounds={{'{name}': (low, high)}} (or one (low, high) pair for every unbounded leaf) "
-            "to HybridActionWrapper."
+            f"(they also define its [-1, 1] encoding). Pass continuous_bounds={{'{name}': (low, high)}} (or one "
+            "(low, high) pair for every unbounded leaf) to HybridActionWrapper."
         )
+    fix = f"Pass continuous_bounds={{'{name}': (low, high)}} within that range to HybridActionWrapper."
+    check_float32_range(low, high, f"Action leaf '{name}' ({space})", fix)
     if np.any(low > high):
         raise ValueError(f"continuous_bounds for '{name}': low {low} must be <= high {high}")
     return low, high
@@ -303,8 +307,9 @@ class ActionCodec:
         disc = [leaf for leaf in self.leaves if leaf.discrete]
         cont = [leaf for leaf in self.leaves if not leaf.discrete]
         self.normalize = bool(normalize)
-        native_low = np.concatenate([leaf.low for leaf in cont]) if cont else np.zeros(0, np.float32)
-        native_high = np.concatenate([leaf.high for leaf in cont]) if cont else np.zeros(0, np.float32)
+        # the leaves' exact bounds (float64 holds every float16/32/64 bound); the HybridBox rounds them to float32
+        native_low = np.concatenate([leaf.low.astype(np.float64) for leaf in cont]) if cont else np.zeros(0)
+        native_high = np.concatenate([leaf.high.astype(np.float64) for leaf in cont]) if cont else np.zeros(0)
         nvec = np.concatenate([leaf.nvec for leaf in disc]) if disc else np.zeros(0, np.int64)
         bindings = branch_bindings_of(self.leaves)
         if self.normalize:
@@ -314,6 +319,8 @@ class ActionCodec:
             )
         else:
             self.space = HybridBox(nvec, native_low, native_high, bindings=bindings)
+        self._native_low, self._native_high = native_low, native_high
+        self._affine = AffineMap(self.space.continuous_low, self.space.continuous_high, native_low, native_high)
         self.branch_names = bound_branch_names(self.leaves)
         self._d_max = (self.space.nvec - 1).astype(np.float32)
         self._d_start = np.concatenate([leaf.start for leaf in disc]) if disc else np.zeros(0, np.int64)
@@ -351,8 +358,9 @@ class ActionCodec:
     def decode(self, flat: np.ndarray) -> Any:
         """
         Flat hybrid vector(s) to the native action: discrete coordinates rounded and clipped (NaN -> 0),
-        continuous ones clipped to the ``HybridBox`` bounds (NaN -> low) and mapped to native units
-        (:meth:`HybridBox.to_native`; the identity with ``normalize=False``).
+        continuous ones clipped to the ``HybridBox`` bounds (NaN -> low), mapped to native units in float64 (the
+        identity with ``normalize=False``) and clipped to each leaf's own bounds, in its dtype: every decoded action
+        is an element of the native space, float16/32/64 leaves alike.
 
         :param flat: array of shape ``(n,)`` or ``(batch..., n)``
         :return: the native action (with the same leading batch dimensions on every leaf)
@@ -365,9 +373,11 @@ class ActionCodec:
         nd = self.space.n_discrete
         # one vectorised pass over all coordinates; fmax/fmin map NaN to the bound
         d = np.fmin(np.fmax(np.rint(flat[..., :nd]), 0.0), self._d_max).astype(np.int64) + self._d_start
-        c = self.space.to_native(np.fmin(np.fmax(flat[..., nd:], self.space.continuous_low), self.space.continuous_high))
-        # the affine map can round past a native bound (e.g. a tiny positive low): clip again, in native units
-        c = np.fmin(np.fmax(c, self.space.native_low), self.space.native_high)
+        c = self._affine.to_native(np.fmin(np.fmax(flat[..., nd:], self.space.continuous_low), self.space.continuous_high))
+        # clipped to each leaf's own bounds in float64 (the affine map and the HybridBox's float32 bounds can round past
+        # them), then cast to the leaf's dtype: rounding is monotone and the bounds are values of that dtype, so every
+        # value stays within the leaf's space
+        c = np.fmin(np.fmax(c, self._native_low), self._native_high)
         values = {}
         for leaf in self.leaves:
             if leaf.discrete:
@@ -445,7 +455,8 @@ class ActionCodec:
     def encode(self, action: Any) -> np.ndarray:
         """
         Native action to the flat hybrid vector (float32). Leaves may carry the same leading batch dimensions.
-        Continuous values are mapped to the ``HybridBox``'s units (:meth:`HybridBox.from_native`), not clipped.
+        Continuous values are mapped to the ``HybridBox``'s units (from the leaves' exact bounds, in float64, rounded
+        once to float32), not clipped.
 
         :param action: a native action (or a batch of them, leaf-wise)
         :return: array of shape ``(n,)`` or ``(batch..., n)``
@@ -476,9 +487,9 @@ class ActionCodec:
                     raise ValueError(f"Action leaf '{leaf.name}' value out of range for {leaf.space}: got {got}")
                 parts.append(iv.astype(np.float32))
             else:
-                continuous.append(v.astype(np.float32))
+                continuous.append(v.astype(np.float64))
         if continuous:
-            parts.append(self.space.from_native(np.concatenate(continuous, axis=-1)))
+            parts.append(self._affine.from_native(np.concatenate(continuous, axis=-1)).astype(np.float32))
         return np.concatenate(parts, axis=-1)
 
     @staticmethod

@@ -10,11 +10,14 @@ from gymnasium import spaces
 from sb3_branching.common.binding import Bindings, branch_activity, check_bindings
 
 __all__ = [
+    "FLOAT32_MAX",
     "MAX_BRANCH_SIZE",
+    "AffineMap",
     "BoundMultiDiscrete",
     "HybridBox",
     "branch_bindings",
     "check_branch_sizes",
+    "check_float32_range",
     "check_n_continuous",
     "hybrid_layout",
 ]
@@ -84,10 +87,35 @@ def check_n_continuous(n_continuous: Any, where: str) -> int:
     return int(n_continuous)
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""The largest bound a ``HybridBox`` holds (about ``3.4e38``): its bounds, native ones included, are float32."""
+
+
+def check_float32_range(low: np.ndarray, high: np.ndarray, where: str, fix: str) -> None:
+    """
+    Refuse finite bounds that float32 cannot hold (beyond :data:`FLOAT32_MAX`): cast, they would become infinite.
+
+    :param low: lower bounds (any float dtype)
+    :param high: upper bounds
+    :param where: what the bounds are, the start of the message (e.g. ``"Action leaf 'x' (Box(...))"``)
+    :param fix: what to do instead, the end of the message
+    :raises ValueError: naming ``where``, the first such coordinate and its bounds
+    """
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    beyond = np.flatnonzero((np.abs(low) > FLOAT32_MAX) | (np.abs(high) > FLOAT32_MAX))
+    if beyond.size:
+        i = int(beyond[0])
+        raise ValueError(
+            f"{where} has bounds beyond float32's range (+-{FLOAT32_MAX:.4g}) at coordinate {i}: [{float(low[i])}, "
+            f"{float(high[i])}]; a HybridBox holds its bounds in float32. {fix}"
+        )
+
+
 def _continuous_bounds(low: Any, high: Any, n_continuous: int | None, prefix: str) -> tuple[np.ndarray, np.ndarray]:
-    """``low``/``high`` as flat float32 arrays (broadcast to ``n_continuous``), checked: same shape, finite, ordered."""
-    low_arr = np.asarray(low, dtype=np.float32)
-    high_arr = np.asarray(high, dtype=np.float32)
+    """``low``/``high`` as flat float32 arrays (broadcast to ``n_continuous``), checked: same shape, finite (in
+    float32's range), ordered."""
+    low_arr = np.asarray(low, dtype=np.float64)
+    high_arr = np.asarray(high, dtype=np.float64)
     if n_continuous is not None:
         try:
             low_arr = np.broadcast_to(low_arr, (n_continuous,)).copy()
@@ -104,9 +132,64 @@ def _continuous_bounds(low: Any, high: Any, n_continuous: int | None, prefix: st
         raise ValueError(
             f"HybridBox: continuous {prefix}bounds must be finite (got {prefix}low={low_arr}, {prefix}high={high_arr})"
         )
+    check_float32_range(low_arr, high_arr, f"HybridBox: {prefix}low/{prefix}high", "Give bounds within that range.")
     if np.any(low_arr > high_arr):
         raise ValueError(f"HybridBox: {prefix}low must be <= {prefix}high, got {prefix}low={low_arr}, {prefix}high={high_arr}")
-    return low_arr, high_arr
+    return low_arr.astype(np.float32), high_arr.astype(np.float32)
+
+
+class AffineMap:
+    """
+    The affine map, per coordinate, that takes ``[low, high]`` onto ``[native_low, native_high]``, in float64: how
+    a :class:`HybridBox` (float32 bounds) and :class:`~sb3_branching.common.action_codec.ActionCodec` (the leaves'
+    own bounds, in their dtype) turn values in the box's units into native ones and back. Written as the
+    interpolation ``native_low * (1 - t) + native_high * t`` with ``t = (value - low) / (high - low)``, so that
+    ``low`` and ``high`` map exactly onto the native bounds, however far apart they are (``-5`` stays ``-5`` next
+    to ``1e30``).
+
+    :param low: lower bounds in the box's units
+    :param high: upper bounds in the box's units
+    :param native_low: native lower bounds
+    :param native_high: native upper bounds
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, native_low: np.ndarray, native_high: np.ndarray):
+        self.low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+        self.native_low = np.asarray(native_low, dtype=np.float64)
+        self.native_high = np.asarray(native_high, dtype=np.float64)
+        self.width = high - self.low
+        self.native_width = self.native_high - self.native_low
+        self.middle = (self.low + high) / 2.0
+        self.identity = bool(np.array_equal(self.native_low, self.low) and np.array_equal(self.native_high, high))
+
+    def to_native(self, values: np.ndarray, coordinate: int | None = None) -> np.ndarray:
+        """
+        :param values: values in the box's units, shape ``(..., n)``, or any shape with ``coordinate``
+        :param coordinate: the one coordinate every value belongs to (``None``: the last axis runs over all)
+        :return: the native values, float64 (not clipped; ``native_low`` where ``low == high``)
+        """
+        values = np.asarray(values, dtype=np.float64)
+        if self.identity:
+            return values
+        i = slice(None) if coordinate is None else coordinate
+        width = self.width[i]
+        t = np.divide(values - self.low[i], width, out=np.zeros(np.broadcast(values, width).shape), where=width > 0)
+        return self.native_low[i] * (1.0 - t) + self.native_high[i] * t
+
+    def from_native(self, values: np.ndarray, coordinate: int | None = None) -> np.ndarray:
+        """
+        :param values: native values, as in :meth:`to_native`
+        :param coordinate: as in :meth:`to_native`
+        :return: the inverse map, float64 (the middle of ``[low, high]`` where ``native_low == native_high``)
+        """
+        values = np.asarray(values, dtype=np.float64)
+        if self.identity:
+            return values
+        i = slice(None) if coordinate is None else coordinate
+        native_width = self.native_width[i]
+        shape = np.broadcast(values, native_width).shape
+        t = np.divide(values - self.native_low[i], native_width, out=np.full(shape, np.nan), where=native_width > 0)
+        return np.where(native_width > 0, self.low[i] + t * self.width[i], self.middle[i])
 
 
 def branch_bindings(space: spaces.Space) -> Bindings:
@@ -246,29 +329,22 @@ class HybridBox(spaces.Box):
         self._set_affine_map()
 
     def _set_affine_map(self) -> None:
-        """``native = value * _scale + _offset`` per continuous coordinate (float64; identity for raw-unit boxes)."""
-        low, high = self.continuous_low.astype(np.float64), self.continuous_high.astype(np.float64)
-        native_low, native_high = self.native_low.astype(np.float64), self.native_high.astype(np.float64)
-        width = high - low
-        self._scale = np.divide(native_high - native_low, width, out=np.zeros_like(width), where=width > 0)
-        self._offset = native_low - low * self._scale
-        self._identity = bool(
-            np.array_equal(self.native_low, self.continuous_low) and np.array_equal(self.native_high, self.continuous_high)
-        )
+        """The :class:`AffineMap` from ``[low, high]`` onto the native bounds (the identity for raw-unit boxes)."""
+        self._affine = AffineMap(self.continuous_low, self.continuous_high, self.native_low, self.native_high)
+
+    @property
+    def affine(self) -> AffineMap:
+        """The map between the box's units and native ones, in float64 (:meth:`to_native` rounds it to float32)."""
+        return self._affine
 
     @property
     def normalized(self) -> bool:
         """Whether the continuous coordinates are in other units than the native ones (``low/high != native``)."""
-        return not self._identity
+        return not self._affine.identity
 
-    def _coordinate_map(self, coordinate: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Scale, offset and middle of ``[low, high]`` of every continuous coordinate, or of one."""
-        middle = (self.continuous_low.astype(np.float64) + self.continuous_high) / 2.0
-        if coordinate is None:
-            return self._scale, self._offset, middle
-        if not 0 <= coordinate < self.n_continuous:
+    def _check_coordinate(self, coordinate: int | None) -> None:
+        if coordinate is not None and not 0 <= coordinate < self.n_continuous:
             raise IndexError(f"HybridBox has {self.n_continuous} continuous coordinates, got coordinate={coordinate}")
-        return self._scale[coordinate], self._offset[coordinate], middle[coordinate]
 
     def to_native(self, values: np.ndarray, coordinate: int | None = None) -> np.ndarray:
         """
@@ -281,11 +357,8 @@ class HybridBox(spaces.Box):
             value belongs to; ``None``: the last axis runs over all of them
         :return: the native values, same shape
         """
-        values = np.asarray(values, dtype=np.float32)
-        if self._identity:
-            return values
-        scale, offset, _ = self._coordinate_map(coordinate)
-        return (values.astype(np.float64) * scale + offset).astype(np.float32)
+        self._check_coordinate(coordinate)
+        return self._affine.to_native(values, coordinate).astype(np.float32)
 
     def from_native(self, values: np.ndarray, coordinate: int | None = None) -> np.ndarray:
         """
@@ -296,12 +369,8 @@ class HybridBox(spaces.Box):
         :param coordinate: as in :meth:`to_native`
         :return: the values in the box's units, same shape
         """
-        values = np.asarray(values)
-        if self._identity:
-            return values.astype(np.float32)
-        scale, offset, middle = self._coordinate_map(coordinate)
-        safe = np.where(scale != 0, scale, 1.0)
-        return np.where(scale != 0, (values.astype(np.float64) - offset) / safe, middle).astype(np.float32)
+        self._check_coordinate(coordinate)
+        return self._affine.from_native(values, coordinate).astype(np.float32)
 
     @property
     def n_branches(self) -> int:

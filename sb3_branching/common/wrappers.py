@@ -319,8 +319,9 @@ class DiscretizeActions(gym.ActionWrapper):
         out[..., self.n_discrete :] = self._table[self._offsets + a[..., self.n_discrete :]]
         if isinstance(self._inner_box, HybridBox):
             return out
-        batch = a.shape[:-1]
-        return out.reshape(batch + self._inner_box.shape).astype(self._inner_box.dtype)
+        box, batch = self._inner_box, a.shape[:-1]
+        # the float32 points can round past a float64 Box's own bounds: clipped to them, in its dtype
+        return np.clip(out.reshape(batch + box.shape).astype(box.dtype), box.low, box.high)
 
     def encode(self, action: np.ndarray) -> np.ndarray:
         """
