@@ -119,6 +119,7 @@ class DQfDMixin:
             raise TypeError(f"demonstrations must be a Demonstrations, got {type(demonstrations).__name__}")
         if len(demonstrations) == 0:
             raise ValueError("The demonstrations are empty (0 transitions)")
+        demonstrations.check_encoding(self.action_space)  # e.g. HybridBox vectors recorded without DiscretizeActions
         low, high = self._action_start, self._action_start + self._nvec - 1
         hint = (
             "load them with the env the model acts in, through the same wrappers (load_demonstrations(..., env=env) "

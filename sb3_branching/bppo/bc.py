@@ -96,14 +96,18 @@ def check_bc_actions(demonstrations: Demonstrations, action_space: spaces.Space)
     """
     Check that demonstration actions are elements of a branching policy's action space in the encoding its branches
     use (discrete branches: indices ``0 .. n - 1``; continuous branches: within the space's bounds), with the check
-    BDQ uses (:func:`~sb3_branching.common.demonstrations.check_actions_fit`).
+    BDQ uses (:func:`~sb3_branching.common.demonstrations.check_actions_fit`), after refusing demonstrations that
+    record another encoding (:meth:`~sb3_branching.Demonstrations.check_encoding`: normalised coordinates for a raw
+    model fit every bound, and would teach it actions ten times too small).
 
     :param demonstrations: the demonstrations
     :param action_space: the policy's action space (a ``HybridBox``, ``Box``, ``Discrete``, ``MultiDiscrete`` or
         ``MultiBinary``)
-    :raises ValueError: for the wrong number of branches, or a value that is NaN, infinite, out of bounds or (in a
-        discrete branch) not an integer, naming the transition and the branch
+    :raises ValueError: for another recorded encoding (naming the file and both encodings), the wrong number of
+        branches, or a value that is NaN, infinite, out of bounds or (in a discrete branch) not an integer, naming
+        the transition and the branch
     """
+    demonstrations.check_encoding(action_space)
     nvec, _ = hybrid_layout(action_space)
     if isinstance(action_space, spaces.Box):  # HybridBox: its discrete bounds are [0, n - 1]
         low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)

@@ -22,6 +22,14 @@ from typing import Any, Union
 import numpy as np
 from gymnasium import spaces
 
+from sb3_branching.common.demonstration_encoding import (
+    check_encoding,
+    convert_actions,
+    encoding_arrays,
+    encoding_from_arrays,
+)
+from sb3_branching.common.spaces import HybridBox
+
 __all__ = [
     "DatasetError",
     "Demonstrations",
@@ -243,7 +251,13 @@ class Demonstrations:
     :param dones: whether the transition ends its episode, ``(n,)``
     :param episode_starts: whether the transition starts an episode, ``(n,)``; ``None``: the first transition and
         every one after a done
+    :param encoding: the action encoding, the :class:`~sb3_branching.HybridBox` the actions are elements of (e.g.
+        ``env.action_space`` of the ``HybridActionWrapper`` they were recorded through); saved with them and checked
+        where they meet a model (:mod:`~sb3_branching.common.demonstration_encoding`). ``None``: unknown (not checked;
+        e.g. ``DiscretizeActions`` bin indices)
+    :param source: the file they come from (set by :meth:`load`), for messages
     :raises ValueError: for arrays of different lengths or observation structures
+    :raises TypeError: for an ``encoding`` that is not a ``HybridBox``
     :raises DatasetError: for a NaN or infinite value in the observations, next observations, actions or rewards,
         naming the array (and the key of a dict observation), the row and the column
     """
@@ -256,7 +270,11 @@ class Demonstrations:
         next_observations: Observations,
         dones: np.ndarray,
         episode_starts: np.ndarray | None = None,
+        encoding: HybridBox | None = None,
+        source: str | None = None,
     ):
+        self.encoding = encoding
+        self.source = source
         self.observations = (
             {k: np.asarray(v) for k, v in observations.items()}
             if isinstance(observations, Mapping)
@@ -297,6 +315,58 @@ class Demonstrations:
         check_finite(self.actions, "Demonstrations: actions")
         check_finite(self.rewards, "Demonstrations: rewards")
 
+    @property
+    def encoding(self) -> HybridBox | None:
+        """The :class:`~sb3_branching.HybridBox` the actions are elements of (``None``: unknown)."""
+        return self._encoding
+
+    @encoding.setter
+    def encoding(self, value: HybridBox | None) -> None:
+        if value is not None and not isinstance(value, HybridBox):
+            raise TypeError(
+                f"Demonstrations: encoding must be the HybridBox the actions are elements of (or None), got {value!r}"
+            )
+        self._encoding = value
+
+    def check_encoding(self, action_space: spaces.Space) -> None:
+        """
+        Refuse these demonstrations for a model acting in another encoding (see
+        :func:`~sb3_branching.common.demonstration_encoding.check_encoding`; an unknown encoding passes, with a
+        warning once per file).
+
+        :param action_space: the model's action space
+        :raises ValueError: naming the file and both encodings
+        """
+        check_encoding(self.encoding, self.source, action_space)
+
+    def to_encoding(self, action_space: HybridBox) -> Demonstrations:
+        """
+        These demonstrations in the encoding ``action_space``, another encoding of the same native actions (the
+        other ``normalize``): continuous coordinates mapped through native units (float64, rounded once to
+        float32), discrete ones unchanged.
+
+        :param action_space: the target encoding (a model's ``HybridBox`` action space)
+        :return: new demonstrations (observations shared, not copied)
+        :raises ValueError: when the encoding is unknown or of other native actions
+        """
+        if self.encoding is None:
+            raise ValueError(f"{self._named()} record no action encoding: there is nothing to convert from")
+        if not isinstance(action_space, HybridBox):
+            raise ValueError(f"{self._named()} convert only to a HybridBox encoding, got {action_space}")
+        return Demonstrations(
+            self.observations,
+            convert_actions(self.actions, self.encoding, action_space, self.source),
+            self.rewards,
+            self.next_observations,
+            self.dones,
+            self.episode_starts,
+            encoding=action_space,
+            source=self.source,
+        )
+
+    def _named(self) -> str:
+        return "The demonstrations" if self.source is None else f"The demonstrations from {self.source}"
+
     def __len__(self) -> int:
         return len(self.actions)
 
@@ -334,6 +404,8 @@ class Demonstrations:
             _index_obs(self.next_observations, index),
             self.dones[index],
             self.episode_starts[index],
+            encoding=self.encoding,
+            source=self.source,
         )
 
     def sample(self, batch_size: int, rng: np.random.Generator | int | None = None) -> Demonstrations:
@@ -366,6 +438,13 @@ class Demonstrations:
                 raise ValueError("Cannot concatenate Demonstrations with different observation structures")
             if p.action_dim != first.action_dim and len(p) and len(first):
                 raise ValueError(f"Cannot concatenate Demonstrations with action sizes {first.action_dim} and {p.action_dim}")
+            if p.encoding is not None and first.encoding is not None and p.encoding != first.encoding:
+                raise ValueError(
+                    f"Cannot concatenate Demonstrations in the action encodings {first.encoding} and {p.encoding}"
+                )
+        # one known encoding is kept only when every part has it (a part of unknown encoding makes the whole unknown)
+        encoding = first.encoding if all(p.encoding is not None for p in parts) else None
+        sources = list(dict.fromkeys(p.source for p in parts if p.source is not None))
 
         def cat_obs(attr: str) -> Observations:
             values = [getattr(p, attr) for p in parts]
@@ -380,6 +459,8 @@ class Demonstrations:
             cat_obs("next_observations"),
             np.concatenate([p.dones for p in parts]),
             np.concatenate([p.episode_starts for p in parts]),
+            encoding=encoding,
+            source=" + ".join(sources) if sources else None,
         )
 
     def __add__(self, other: Demonstrations) -> Demonstrations:
@@ -388,7 +469,8 @@ class Demonstrations:
     def save(self, path: str | os.PathLike) -> None:
         """
         Save as a compressed ``.npz`` (no pickle): ``observations`` / ``next_observations`` arrays, or
-        ``observations/<key>`` entries for dict observations.
+        ``observations/<key>`` entries for dict observations, and the action encoding, when known, as
+        ``encoding/<field>`` arrays (:func:`~sb3_branching.common.demonstration_encoding.encoding_arrays`).
 
         :param path: file path (numpy appends ``.npz`` when missing)
         """
@@ -408,17 +490,20 @@ class Demonstrations:
                     arrays[f"{attr}/{k}"] = v
             else:
                 arrays[attr] = value
+        if self.encoding is not None:
+            arrays.update(encoding_arrays(self.encoding))
         np.savez_compressed(path, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstrations:
         """
-        Load what :meth:`save` wrote.
+        Load what :meth:`save` wrote, with its action encoding (``None`` for files saved before encodings were
+        recorded: a model then warns once and trusts them) and :attr:`source` set to ``path``.
 
         :param path: the ``.npz`` file
         :raises DatasetError: naming the file, for every way it can be bad: missing, not an ``.npz``, truncated or
-            corrupt (checked against each member's CRC-32), missing an array, arrays of different lengths, or NaN /
-            infinite values (see the constructor)
+            corrupt (checked against each member's CRC-32), missing an array, arrays of different lengths, NaN /
+            infinite values (see the constructor), or an incomplete or invalid encoding
         """
         path = os.fspath(path)
         data = read_npz(path)
@@ -443,6 +528,8 @@ class Demonstrations:
                 obs["next_observations"],
                 data["dones"],
                 data["episode_starts"],
+                encoding=encoding_from_arrays(data, path),
+                source=path,
             )
         except ValueError as exc:  # DatasetError included
             raise DatasetError(f"{path}: {exc}") from exc

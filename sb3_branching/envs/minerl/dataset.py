@@ -48,6 +48,7 @@ from gymnasium import spaces
 
 from sb3_branching.common.binding import neutral_action
 from sb3_branching.common.demonstrations import DatasetError, Demonstrations, check_finite, read_npz
+from sb3_branching.common.spaces import HybridBox
 from sb3_branching.envs.action_layout import native_action_space
 from sb3_branching.envs.minerl.actions import minerl_action_keys, minerl_to_native_action
 from sb3_branching.envs.minerl.adapter import MineRLAdapter, navigate_vector
@@ -158,6 +159,14 @@ class _StreamReader:
             default = native_action_space(has_place, 180.0, 180.0) if minerl else None
             self._encoders[key] = ActionEncoder(self.env, default)
         return self._encoders[key]
+
+    def encoding(self) -> HybridBox | None:
+        """The ``HybridBox`` every stream's actions were encoded in; ``None`` for another space (e.g.
+        ``DiscretizeActions`` indices) or several."""
+        found = [encoder.space for encoder in self._encoders.values()]
+        if found and isinstance(found[0], HybridBox) and all(space == found[0] for space in found):
+            return found[0]
+        return None
 
     def read(self, path: str, version: int | None) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, Any]]:
         stream = os.path.basename(path)
@@ -335,7 +344,8 @@ def load_demonstrations(
         summed, the state ``k`` steps later (to match an env that repeats each action ``k`` times)
     :param subsample: keep every ``k``-th transition (after ``frame_skip``)
     :param progress_bar: show a progress bar over streams
-    :return: the transitions of all loaded streams, one episode per stream
+    :return: the transitions of all loaded streams, one episode per stream, with their action encoding (the env's
+        ``HybridBox``; ``None`` when the env's action space is another, e.g. ``DiscretizeActions`` indices)
     :raises DatasetError: for a missing dataset, an empty directory, and (``on_error="raise"``) any bad stream;
         also when no stream could be loaded
     """
@@ -376,4 +386,6 @@ def load_demonstrations(
     if not parts:
         detail = f" ({len(problems)} skipped: {problems[0]}...)" if problems else ""
         raise DatasetError(f"{env_dir}: no stream could be loaded{detail}")
-    return Demonstrations.concatenate(parts)
+    demonstrations = Demonstrations.concatenate(parts)
+    demonstrations.encoding = reader.encoding()
+    return demonstrations
