@@ -13,6 +13,7 @@ import pickle
 import struct
 import subprocess
 import sys
+import warnings
 import zipfile
 
 import numpy as np
@@ -326,6 +327,42 @@ def test_stock_ppo_of_the_cli_raises_the_same_error(tmp_path):
     raw = (tmp_path / "m.zip").read_bytes()
     error = _load_error(AtomicSavePPO, tmp_path, _without(raw, "policy.optimizer.pth"))
     assert error.reason.startswith("no 'policy.optimizer.pth' member")
+
+
+# --- the package version -------------------------------------------------------------------------------------------
+def test_zips_record_the_package_version_and_load_with_stock_sb3(tmp_path):
+    model = build("ppo")
+    model.save(tmp_path / "m.zip")
+    in_memory = io.BytesIO()
+    model.save(in_memory)
+    for raw in ((tmp_path / "m.zip").read_bytes(), in_memory.getvalue()):
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            assert archive.read("_sb3_branching_version").decode() == sb3_branching.__version__
+    assert isinstance(PPO.load(tmp_path / "m.zip").policy, BranchingPolicy)  # SB3 ignores the member
+    assert isinstance(PPO.load(io.BytesIO(in_memory.getvalue())).policy, BranchingPolicy)
+
+
+def _version_warnings(cls, path) -> list[warnings.WarningMessage]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cls.load(path)
+    return [w for w in caught if "saved by sb3_branching" in str(w.message)]
+
+
+def test_load_by_another_version_warns_once_naming_the_file_and_both_versions(saved, tmp_path):
+    cls, raw = saved
+    path = tmp_path / "other.zip"
+    path.write_bytes(_replaced(raw, "_sb3_branching_version", b"0.0.1"))
+    caught = _version_warnings(cls, path)
+    assert [str(w.message) for w in caught] == [
+        f"{path}: saved by sb3_branching 0.0.1, loaded by sb3_branching {sb3_branching.__version__}; "
+        "check the CHANGELOG for changes between them"
+    ]
+    assert caught[0].filename == __file__  # points at the caller's load
+    path.write_bytes(raw)
+    assert _version_warnings(cls, path) == []  # the same version
+    path.write_bytes(_without(raw, "_sb3_branching_version"))  # a zip of a release that did not record it
+    assert _version_warnings(cls, path) == []
 
 
 # --- damaged replay buffers -----------------------------------------------------------------------------------------

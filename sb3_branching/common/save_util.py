@@ -12,7 +12,12 @@ A save to a file object the caller opened is written to that object unchanged (i
 A model zip or replay buffer that cannot be loaded (empty or truncated file, a member missing, a bad CRC-32, a
 ``data`` member that is not SB3's JSON, a pickle that is not a replay buffer) raises :class:`ModelLoadError`, naming
 the file and what is wrong, instead of SB3's ``"No data found in the saved file"``, ``KeyError: 'policy.optimizer'``
-or ``"wasn't a zip-file"``.
+or ``"wasn't a zip-file"``. Those checks (:mod:`sb3_branching.common.model_zip`) never unpickle; SB3's ``load``
+then does (cloudpickle, for the spaces, the policy class and the schedules), and so do ``load_replay_buffer`` and
+``VecNormalize.load``: a pickle runs any code it holds, so these files are to be loaded only from trusted sources. A
+zip whose pickles name a module that cannot be imported (renamed, not installed) raises :class:`ModelLoadError`
+naming the module and the fields. Each zip saved here records the package version (``_sb3_branching_version``); a
+load by another version warns, naming both.
 
 :class:`AtomicSaveMixin` gives an SB3 algorithm both (``save``, ``load``, and ``get_vec_normalize_env`` whose
 ``save`` is atomic, which is what SB3's ``CheckpointCallback`` and rl-zoo3 call); :class:`OffPolicyAtomicSaveMixin`
@@ -24,14 +29,10 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import os
 import pathlib
-import pickle
 import secrets
 import warnings
-import zipfile
-import zlib
 from collections.abc import Iterable, Iterator
 from typing import IO, TYPE_CHECKING, Any, ClassVar, TypeVar, cast
 
@@ -39,6 +40,16 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_branching.common.model_zip import (
+    CORRUPT_ZIP_ERRORS,
+    ModelLoadError,
+    ZipContents,
+    check_model_zip,
+    inspect_model_zip,
+    package_version,
+    write_package_version,
+)
 
 if TYPE_CHECKING:  # the mixins' methods call the algorithm's (``super()``); at run time they are plain mixins
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -63,29 +74,6 @@ __all__ = [
 
 SelfAtomicSave = TypeVar("SelfAtomicSave", bound="AtomicSaveMixin")
 PathOrFile = str | os.PathLike[str] | io.BufferedIOBase
-
-#: what each required member of a model zip holds (for the error messages)
-_MEMBER_ROLES = {"data": "the model's class parameters (JSON)", "policy.pth": "the policy weights"}
-#: keys SB3's ``load`` needs in the ``data`` member
-_DATA_KEYS = ("policy_class", "observation_space", "action_space")
-#: errors of reading a damaged zip member or pickle
-_CORRUPT_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, pickle.UnpicklingError)
-#: errors of reading an archive whose directory is damaged (zip version, compression method, encryption flag, offsets)
-_DAMAGED_ZIP_ERRORS = (*_CORRUPT_ZIP_ERRORS, NotImplementedError, RuntimeError, ValueError, OSError)
-
-
-class ModelLoadError(ValueError):
-    """
-    A model zip or replay-buffer file that cannot be loaded: truncated, damaged or incomplete.
-
-    :param path: the file (its path, or the file object's name)
-    :param reason: what is missing or corrupt
-    """
-
-    def __init__(self, path: str, reason: str):
-        super().__init__(f"{path}: {reason}")
-        self.path = path
-        self.reason = reason
 
 
 # --- writing --------------------------------------------------------------------------------------------------------
@@ -201,78 +189,21 @@ def _opened(path: PathOrFile, suffix: str) -> Iterator[tuple[IO[bytes], str]]:
         yield file, name
 
 
-def _check_members(archive: zipfile.ZipFile, name: str) -> None:
-    """Read every member to its end, so that :mod:`zipfile` checks its CRC-32 and header."""
-    for info in archive.infolist():
-        try:
-            with archive.open(info) as member:
-                while member.read(1 << 20):
-                    pass
-        except _DAMAGED_ZIP_ERRORS as exc:
-            raise ModelLoadError(name, f"member {info.filename!r} is corrupt ({exc})") from None
+def _warn_if_other_version(contents: ZipContents, name: str) -> None:
+    """One warning if the zip was saved by another version of sb3_branching (none for a zip without the record)."""
+    if contents.version is not None and contents.version != package_version():
+        warnings.warn(
+            f"{name}: saved by sb3_branching {contents.version}, loaded by sb3_branching {package_version()}; "
+            "check the CHANGELOG for changes between them",
+            stacklevel=3,
+        )
 
 
-def _check_data(archive: zipfile.ZipFile, name: str) -> None:
-    try:
-        data = json.loads(archive.read("data"))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ModelLoadError(name, f"member 'data' is not SB3's JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ModelLoadError(name, f"member 'data' holds a JSON {type(data).__name__}, not SB3's mapping")
-    missing = [key for key in _DATA_KEYS if key not in data]
-    if missing:
-        raise ModelLoadError(name, f"member 'data' has no {', '.join(map(repr, missing))}")
-
-
-def _ends_with_directory(file: IO[bytes], end: int, comment: bytes = b"") -> bool:
-    """Whether the file ends with a zip end-of-directory record (followed by ``comment``)."""
-    record = end - 22 - len(comment)
-    if record < 0:
-        return False
-    file.seek(record)
-    return file.read(4) == b"PK\x05\x06"
-
-
-def check_model_zip(file: IO[bytes], name: str, state_dicts: Iterable[str] = ("policy", "policy.optimizer")) -> None:
-    """
-    Check that ``file`` is a complete SB3 model zip before SB3 reads it: a zip archive (not empty, not truncated),
-    every member intact (CRC-32 and local header), members ``data`` (JSON with ``policy_class``,
-    ``observation_space`` and ``action_space``) and ``<name>.pth`` for each of ``state_dicts``. This reads the
-    whole file once (SB3 reads it again); the file is left at the position it had.
-
-    :param file: the zip, opened for binary reading (seekable)
-    :param name: its name, for the messages
-    :param state_dicts: the state dicts the algorithm saves (``_get_torch_save_params()[0]``)
-    :raises ModelLoadError: naming ``name`` and what is missing or corrupt
-    """
-    start = file.tell()
-    try:
-        size = file.seek(0, io.SEEK_END) - start
-        file.seek(start)
-        if size == 0:
-            raise ModelLoadError(name, "is empty (0 bytes), not a model zip")
-        try:
-            archive = zipfile.ZipFile(file)
-        except _DAMAGED_ZIP_ERRORS as exc:
-            if _ends_with_directory(file, start + size):
-                raise ModelLoadError(name, f"its zip directory is damaged ({exc})") from None
-            archive = None
-        # a truncated model zip can still end with the directory of a torch zip stored inside it: zipfile finds that
-        if archive is None or not _ends_with_directory(file, start + size, archive.comment):
-            if archive is not None:
-                archive.close()
-            reason = f"is not a complete zip archive: {size} bytes not ending with a zip directory (truncated?)"
-            raise ModelLoadError(name, reason)
-        with archive:
-            _check_members(archive, name)
-            members = set(archive.namelist())
-            roles = {**_MEMBER_ROLES, **{f"{s}.pth": f"the {s} state" for s in state_dicts if s != "policy"}}
-            for member, role in roles.items():
-                if member not in members:
-                    raise ModelLoadError(name, f"no {member!r} member ({role}); the zip has {sorted(members)}")
-            _check_data(archive, name)
-    finally:
-        file.seek(start)
+def _fields_importing(contents: ZipContents, module: str | None) -> list[str]:
+    """The serialized fields whose pickles import from ``module`` (or a module inside it)."""
+    if not module:
+        return []
+    return [key for key, names in contents.imports.items() if any(n.startswith(f"{module}.") for n in names)]
 
 
 # --- VecNormalize ---------------------------------------------------------------------------------------------------
@@ -342,17 +273,22 @@ class AtomicSaveMixin(_AlgorithmBase):
         missing folders created); the zip is written to a temporary file in that folder, flushed, synced and renamed
         over the destination. A save that fails (``OSError`` such as a full disk or a file-size limit, an
         interruption, an object that cannot be serialised) leaves any previous file at the destination intact and
-        no temporary file behind. A file object is written as SB3 writes it.
+        no temporary file behind. A file object is written as SB3 writes it. The zip holds one member more than
+        SB3's, ``_sb3_branching_version`` (this package's version), which SB3's ``load`` ignores.
 
         :param path: the destination path, or a binary file object opened for writing
         :param exclude: attributes to leave out, in addition to the default ones
         :param include: attributes to save even though they are excluded by default
         """
         if not isinstance(path, (str, os.PathLike)):
-            super().save(path, exclude=exclude, include=include)
+            staged = io.BytesIO()
+            super().save(staged, exclude=exclude, include=include)
+            write_package_version(staged)
+            path.write(staged.getbuffer())
             return
-        with atomic_write(resolve_save_path(path, "zip")) as file:
+        with atomic_path(resolve_save_path(path, "zip")) as tmp, open(tmp, "w+b") as file:
             super().save(file, exclude=exclude, include=include)
+            write_package_version(file)
 
     @classmethod
     def load(
@@ -366,11 +302,17 @@ class AtomicSaveMixin(_AlgorithmBase):
         **kwargs: Any,
     ) -> SelfAtomicSave:
         """
-        SB3's ``load``, after :func:`check_model_zip`: a file that is empty, truncated, not a zip, with a member
-        missing (``data``, ``policy.pth``, ``policy.optimizer.pth``) or damaged (bad CRC-32), or with a ``data``
-        member that is not SB3's JSON raises :class:`ModelLoadError` naming the file and the problem; nothing of it
-        is loaded then. A path is opened as SB3 does (``path``, else ``path.zip``); a missing file raises
-        ``FileNotFoundError``. The other errors are SB3's (e.g. ``ValueError`` for an env whose spaces differ).
+        SB3's ``load``, after :func:`~sb3_branching.common.model_zip.check_model_zip`: a file that is empty,
+        truncated, not a zip, with a member missing (``data``, ``policy.pth``, ``policy.optimizer.pth``) or damaged
+        (bad CRC-32), or with a ``data`` member that is not SB3's JSON (a ``:serialized:`` field included) raises
+        :class:`ModelLoadError` naming the file and the problem; nothing of it is unpickled or loaded then. A zip
+        whose pickles name a module that cannot be imported raises :class:`ModelLoadError` naming the module and the
+        fields. A zip saved by another version of sb3_branching loads with one warning naming both versions. A path
+        is opened as SB3 does (``path``, else ``path.zip``); a missing file raises ``FileNotFoundError``. The other
+        errors are SB3's (e.g. ``ValueError`` for an env whose spaces differ).
+
+        **Unsafe for files from strangers**: SB3's ``load`` unpickles the zip's serialized fields (cloudpickle),
+        and a pickle runs any code it holds; the checks before it do not make a hostile zip safe.
 
         :param path: the zip's path, or a binary file object opened for reading
         :param env: the env to run the model on (``None``: the saved one, if any)
@@ -383,7 +325,8 @@ class AtomicSaveMixin(_AlgorithmBase):
         :raises ModelLoadError: for a damaged or incomplete zip
         """
         with _opened(path, "zip") as (file, name):
-            check_model_zip(file, name, cls._zip_state_dicts)
+            contents = inspect_model_zip(file, name, cls._zip_state_dicts)
+            _warn_if_other_version(contents, name)
             try:
                 return super().load(
                     cast(io.BufferedIOBase, file),
@@ -394,8 +337,17 @@ class AtomicSaveMixin(_AlgorithmBase):
                     force_reset=force_reset,
                     **kwargs,
                 )
-            except _CORRUPT_ZIP_ERRORS as exc:
+            except CORRUPT_ZIP_ERRORS as exc:
                 raise ModelLoadError(name, f"a member cannot be read ({type(exc).__name__}: {exc})") from exc
+            except ModuleNotFoundError as exc:
+                fields = _fields_importing(contents, exc.name)
+                if not fields:
+                    raise
+                reason = (
+                    f"its pickled {', '.join(map(repr, fields))} name module {exc.name!r}, which cannot be imported "
+                    "(renamed, removed or not installed); install it, or pass custom_objects for these fields"
+                )
+                raise ModelLoadError(name, reason) from exc
 
     def get_vec_normalize_env(self) -> VecNormalize | None:
         """
@@ -426,7 +378,8 @@ class OffPolicyAtomicSaveMixin(AtomicSaveMixin, _OffPolicyBase):
         """
         SB3's ``load_replay_buffer``. A file that is truncated or not a pickle, or a pickle that is not a replay
         buffer, raises :class:`ModelLoadError` naming the file; on any error the model keeps the replay buffer it
-        had. (A pickle has no checksum: a flipped bit inside the stored arrays is not detected.)
+        had. (A pickle has no checksum: a flipped bit inside the stored arrays is not detected.) **Unsafe for files
+        from strangers**: the file is unpickled, and a pickle runs any code it holds.
 
         :param path: the pickle's path (``path``, else ``path.pkl``), or a binary file object opened for reading
         :param truncate_last_traj: SB3's argument (``HerReplayBuffer`` only)
