@@ -159,6 +159,7 @@ class AffineMap:
         self.native_high = np.asarray(native_high, dtype=np.float64)
         self.width = high - self.low
         self.native_width = self.native_high - self.native_low
+        self._inverse_width = np.divide(1.0, self.width, out=np.zeros_like(self.width), where=self.width > 0)
         self.middle = (self.low + high) / 2.0
         self.identity = bool(np.array_equal(self.native_low, self.low) and np.array_equal(self.native_high, high))
 
@@ -172,8 +173,7 @@ class AffineMap:
         if self.identity:
             return values
         i = slice(None) if coordinate is None else coordinate
-        width = self.width[i]
-        t = np.divide(values - self.low[i], width, out=np.zeros(np.broadcast(values, width).shape), where=width > 0)
+        t = (values - self.low[i]) * self._inverse_width[i]  # 0 where low == high
         return self.native_low[i] * (1.0 - t) + self.native_high[i] * t
 
     def from_native(self, values: np.ndarray, coordinate: int | None = None) -> np.ndarray:
