@@ -150,3 +150,40 @@ def test_zip_whose_policy_module_is_gone_raises_model_load_error(tmp_path):
         "or not installed); install it, or pass custom_objects for these fields"
     )
     assert isinstance(info.value.__cause__, ModuleNotFoundError)
+
+
+def test_load_with_every_serialized_field_given_unpickles_nothing(bppo_zip, tmp_path):
+    """The Security page's recipe: ``custom_objects`` for each field :func:`serialized_imports` lists."""
+    from toy_helpers import make_toy
+
+    from sb3_branching import BranchingPolicy
+    from sb3_branching.bppo.buffers import BranchRolloutBuffer
+
+    marker = tmp_path / "ran"
+    path = tmp_path / "hostile.zip"
+    path.write_bytes(_hostile(bppo_zip, marker))
+    env = make_toy(seed=0)
+    own = {"policy_class": BranchingPolicy, "observation_space": env.observation_space,
+           "action_space": env.action_space, "rollout_buffer_class": BranchRolloutBuffer,
+           "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.2}  # fmt: skip
+    assert set(serialized_imports(path)) == set(own)
+    model = BPPO.load(path, env=env, custom_objects=own)
+    assert env.action_space.contains(model.predict(env.observation_space.sample(), deterministic=True)[0])
+    assert not marker.exists()
+
+
+def test_demonstrations_with_a_pickled_array_are_refused_without_running_it(tmp_path):
+    """What the Security page says of demonstration ``.npz`` files: an object array (a pickle) is never loaded."""
+    import numpy as np
+
+    from sb3_branching import DatasetError, Demonstrations
+
+    marker = tmp_path / "ran"
+    path = tmp_path / "demos.npz"
+    payload = np.empty(1, dtype=object)
+    payload[0] = _Touch(str(marker))
+    np.savez(path, observations=payload, actions=np.zeros((1, 2)), rewards=np.zeros(1), dones=np.ones(1, bool))
+    with pytest.raises(DatasetError) as info:
+        Demonstrations.load(path)
+    assert str(info.value).startswith(f"{path} is truncated or corrupt (ValueError: Object arrays cannot be loaded")
+    assert not marker.exists()

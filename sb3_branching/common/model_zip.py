@@ -256,10 +256,11 @@ def check_model_zip(file: IO[bytes], name: str, state_dicts: Iterable[str] = ("p
 def serialized_imports(path: str | pathlib.Path) -> dict[str, list[str]]:
     """
     What SB3's ``load`` of a model zip would import: each ``:serialized:`` field of its ``data`` -> the names
-    (``module.qualname``) its pickle imports (objects it calls or builds), read from the pickles' opcodes without
-    importing or running anything. A name outside the libraries a model is built from (``gymnasium``, ``numpy``,
-    ``torch``, ``stable_baselines3``, ``sb3_branching``, ...), such as ``posix.system`` or ``builtins.eval``, means
-    the zip runs code of its own; a list without them is no proof of the opposite (see the Security page).
+    (``module.qualname``) its pickle imports (the classes and functions it builds its object with), read from the
+    pickles' opcodes without importing or running anything. The keys are the fields to pass as ``custom_objects``
+    for a ``load`` that unpickles nothing. A name such as ``posix.system`` or ``builtins.eval`` in a space or a
+    schedule is a payload; a list of familiar names (``gymnasium``, ``numpy``, ``stable_baselines3``, ...) is no
+    proof of safety, since familiar functions can be combined to run code.
 
     :param path: the zip
     :return: field -> names
