@@ -122,3 +122,15 @@ def test_hybrid_box_refuses_bounds_beyond_float32():
             HybridBox([2], [-1.0, -1e300], [1.0, 1e300])
         with pytest.raises(ValueError, match=r"HybridBox: native_low/native_high .*beyond float32's range"):
             HybridBox([], -1.0, 1.0, n_continuous=1, native_low=-1e39, native_high=0.0)
+
+
+def test_a_pickled_hybrid_box_rebuilds_its_affine_map():
+    import copy
+    import pickle
+
+    box = HybridBox([2], -1.0, 1.0, n_continuous=1, native_low=-5.0, native_high=1e30)
+    data = pickle.dumps(box)
+    assert b"AffineMap" not in data  # derived state: not written into model zips
+    for loaded in (pickle.loads(data), copy.deepcopy(box)):
+        assert loaded == box
+        np.testing.assert_array_equal(loaded.to_native(np.array([-1.0, 1.0])), [-5.0, np.float32(1e30)])

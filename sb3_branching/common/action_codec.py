@@ -208,13 +208,17 @@ class ActionCodec:
     native bounds, :meth:`encode` maps native values back (within float32 rounding). A Gaussian branch then has the
     same meaning, and the same initial std, whatever the env's units (SB3's advice for ``Box`` actions, applied for
     the user). ``normalize=False`` keeps the raw encoding: continuous coordinates in the env's own units, the
-    ``HybridBox`` bounds equal to the native ones (the only encoding of earlier versions).
+    ``HybridBox`` bounds equal to the native ones (the only encoding of earlier versions). Either way each leaf's own
+    bounds are kept in its dtype (the ``HybridBox`` rounds them to float32): :meth:`decode` maps in float64 and
+    clips to them, so a decoded action is always an element of the native space, float16/32/64 leaves alike.
 
     **Refused, never guessed.** Two leaves whose names collide (``{"a.b": ...}`` next to ``{"a": {"b": ...}}``) or
     two coordinates with the same branch name (leaf ``"a[1]"`` next to coordinate 1 of a leaf ``"a"``); a discrete
     coordinate with more than :data:`~sb3_branching.common.spaces.MAX_BRANCH_SIZE` choices (``Discrete(2**25)``,
     a full-range integer ``Box``: declare such a quantity as a float ``Box``); ``continuous_bounds`` that would
-    widen a leaf's own finite bounds. Each raises a ``ValueError`` naming the leaf.
+    widen a leaf's own finite bounds; finite bounds beyond float32's range (``Box(-1e300, 1e300, float64)``, which
+    a ``HybridBox`` cannot hold: narrow them with ``continuous_bounds``). Each raises a ``ValueError`` naming the
+    leaf.
 
     **Parameterised actions.** A ``OneOf`` space (gymnasium 1.x; at the root or nested in a ``Dict``/``Tuple``)
     becomes one discrete leaf for the option, named after the ``OneOf``'s path (``"action"`` at the root), followed

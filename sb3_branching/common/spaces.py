@@ -318,6 +318,12 @@ class HybridBox(spaces.Box):
         full_high = np.concatenate([(nvec_arr - 1).astype(np.float32), high_arr])
         super().__init__(low=full_low, high=full_high, dtype=np.float32, seed=seed)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the affine map (derived from the bounds: :meth:`__setstate__` rebuilds it)."""
+        state = dict(self.__dict__)
+        state.pop("_affine", None)
+        return state
+
     def __setstate__(self, state: Any) -> None:
         """Unpickle; a box pickled before native bounds existed (earlier releases' zips) is a raw-unit box."""
         super().__setstate__(state)
