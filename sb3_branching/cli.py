@@ -237,9 +237,10 @@ def record_video(argv: Sequence[str] | None = None) -> str:
     :param argv: the arguments after ``record-video`` (default: ``sys.argv[2:]``)
     :return: the mp4's path
     :raises CLIError: for a bad flag value, an unknown algorithm or env id, a missing run folder or model (naming
-        the path), a damaged model zip, or an env that renders no RGB frames (nothing is written then)
+        the path), a damaged model zip, MoviePy's ffmpeg missing, or an env that renders no RGB frames (nothing is
+        written then)
     """
-    from sb3_branching.video import NoFrameError, frame_strip, save_png
+    from sb3_branching.video import NoFFmpegError, NoFrameError, ffmpeg_binary, frame_strip, save_png
     from sb3_branching.video import record_video as record
 
     args = _record_video_parser().parse_args(list(sys.argv[2:] if argv is None else argv))
@@ -248,6 +249,10 @@ def record_video(argv: Sequence[str] | None = None) -> str:
             raise CLIError(f"{flag} must be >= 1, got {value}")
     if args.frame_strip is not None and not args.frame_strip.lower().endswith(".png"):
         raise CLIError(f"--frame-strip {args.frame_strip}: expected a file name ending in .png")
+    try:
+        ffmpeg_binary()  # MoviePy would look for it only once the video is played
+    except NoFFmpegError as exc:
+        raise CLIError(str(exc)) from None
     run = find_run(args)
     video_folder = args.output_folder or os.path.join(run.run_dir, "videos")
     env = make_test_env(run, args, render_mode="rgb_array")

@@ -7,11 +7,16 @@ of the first ``n_steps`` steps after ``reset``, ``n_steps + 1`` frames (the rese
 ``metadata["render_fps"]`` (30 without one), named ``<name_prefix>-step-0-to-step-<n_steps>.mp4``. Below the recorder,
 :class:`FrameSampler` checks every rendered frame and keeps copies of a few chosen ones for :func:`frame_strip`:
 those frames tiled in one row, downscaled to a width, as a PNG (the README's picture of an agent).
+
+MoviePy needs an ffmpeg binary, which it finds only when it writes the video: :func:`ffmpeg_binary` finds it as
+MoviePy does, before anything is played or created (:class:`NoFFmpegError` names what is missing).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import shutil
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,8 +27,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 __all__ = [
     "FrameSampler",
+    "NoFFmpegError",
     "NoFrameError",
     "Recording",
+    "ffmpeg_binary",
     "frame_strip",
     "record_video",
     "save_png",
@@ -33,6 +40,51 @@ __all__ = [
 
 class NoFrameError(ValueError):
     """The env rendered something other than an RGB array (``render_mode`` is not ``"rgb_array"``, or it draws none)."""
+
+
+class NoFFmpegError(RuntimeError):
+    """MoviePy, or the ffmpeg binary it writes videos with, is missing (the message says which, and how to get it)."""
+
+
+_INSTALL = "pip install imageio-ffmpeg (its wheels bundle ffmpeg), or install ffmpeg (e.g. apt-get install ffmpeg)"
+
+
+def ffmpeg_binary() -> str:
+    """
+    The ffmpeg binary MoviePy writes the mp4 with, found as MoviePy 2 finds it: ``FFMPEG_BINARY`` (a path or command;
+    its default ``ffmpeg-imageio`` asks imageio-ffmpeg, ``auto-detect`` takes ``ffmpeg`` on ``PATH``); imageio-ffmpeg
+    takes ``IMAGEIO_FFMPEG_EXE`` (unchecked), else its bundled binary, ``<sys.prefix>/bin/ffmpeg`` or ``ffmpeg`` on
+    ``PATH``.
+
+    :return: the binary (a path or a command on ``PATH``)
+    :raises NoFFmpegError: for MoviePy or imageio-ffmpeg not installed, or a binary that is not an executable file
+    """
+    if importlib.util.find_spec("moviepy") is None:
+        raise NoFFmpegError("MoviePy is not installed (pip install 'sb3-branching[zoo]', or pip install moviepy)")
+    choice = os.environ.get("FFMPEG_BINARY", "ffmpeg-imageio")
+    if choice == "auto-detect":
+        exe, source = "ffmpeg", "FFMPEG_BINARY=auto-detect (ffmpeg on PATH)"
+    elif choice != "ffmpeg-imageio":
+        exe, source = choice, f"FFMPEG_BINARY={choice}"
+    elif importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise NoFFmpegError(f"no ffmpeg for MoviePy: imageio-ffmpeg is not installed; {_INSTALL}")
+    else:
+        import imageio_ffmpeg
+
+        given = os.environ.get("IMAGEIO_FFMPEG_EXE")
+        try:
+            exe = imageio_ffmpeg.get_ffmpeg_exe()
+        except RuntimeError:
+            raise NoFFmpegError(
+                f"no ffmpeg for MoviePy: imageio-ffmpeg has no binary here and there is no ffmpeg on PATH; {_INSTALL}, "
+                "or set IMAGEIO_FFMPEG_EXE to an ffmpeg binary"
+            ) from None
+        source = f"IMAGEIO_FFMPEG_EXE={given}" if given else "imageio-ffmpeg's binary"
+    if shutil.which(exe) is None:
+        raise NoFFmpegError(
+            f"no ffmpeg for MoviePy: {source} is not an executable file; {_INSTALL}, or point IMAGEIO_FFMPEG_EXE at one"
+        )
+    return exe
 
 
 class FrameSampler(VecEnvWrapper):

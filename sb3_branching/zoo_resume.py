@@ -47,11 +47,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_branching.common.checkpoints import (
@@ -59,20 +59,32 @@ from sb3_branching.common.checkpoints import (
     STATE_FILE,
     CheckpointError,
     TrainingCheckpoints,
+    check_checkpoint_files,
+    check_count,
     check_monitor_logs,
     cut_monitor_logs,
     cut_progress_log,
     read_checkpoint,
     remove_checkpoints,
+    remove_stale_temporaries,
     write_checkpoint,
 )
 from sb3_branching.common.progress_log import PROGRESS_FILE, ProgressLog
+from sb3_branching.common.run_folder import (
+    RunFileError,
+    RunFolderBusyError,
+    load_zoo_yaml,
+    lock_run_folder,
+    unlock_run_folder,
+)
 from sb3_branching.zoo import CLIError
 
 __all__ = [
     "SEED_STRIDE",
+    "VERSION_KEY",
     "CheckpointPlan",
     "checkpointing_algorithm",
+    "claim_run_folder",
     "finish_run",
     "prepare_resume",
     "progress_logging_algorithm",
@@ -86,6 +98,8 @@ __all__ = [
 
 #: a resumed segment ``k`` is seeded with ``seed + SEED_STRIDE * k``
 SEED_STRIDE = 100_003
+#: the key of the package version that wrote a checkpoint state
+VERSION_KEY = "sb3_branching_version"
 #: the run files rl-zoo3 writes at every start, kept as they were written by the run's first start
 _START_FILES = ("config.yml", "args.yml", "command.txt")
 
@@ -129,10 +143,44 @@ class CheckpointPlan:
             self.every,
             wall_before=self.wall_before,
             vecnormalize_path=os.path.join(self.env_name, "vecnormalize.pkl"),  # where rl-zoo3's loader looks
-            extra_state={"argv": list(self.argv), "segment": self.segment, "every": self.every},
+            extra_state={
+                "argv": list(self.argv),
+                "segment": self.segment,
+                "every": self.every,
+                VERSION_KEY: _package_version(),
+            },
             verbose=self.verbose,
         )
         return self.checkpoints
+
+
+def _package_version() -> str:
+    import sb3_branching
+
+    return str(sb3_branching.__version__)
+
+
+def claim_run_folder(run_dir: str, flag: str) -> None:
+    """
+    Lock ``run_dir`` for this process (:func:`~sb3_branching.common.run_folder.lock_run_folder`: released when the
+    process ends) and check that it can be written, before anything in it is changed.
+
+    :param run_dir: the run folder
+    :param flag: the flag or command, for the messages
+    :raises CLIError: for a folder that is not there, is trained by another process (naming its pid) or cannot be
+        written (a read-only file system or folder); nothing is changed then
+    """
+    if not os.path.isdir(run_dir):
+        raise CLIError(f"{flag} {run_dir}: no such folder")
+    try:
+        lock_run_folder(run_dir)
+    except RunFolderBusyError as exc:
+        raise CLIError(f"{flag} {run_dir}: {exc}") from None
+    except OSError as exc:
+        raise CLIError(f"{flag} {run_dir}: the run folder cannot be written ({exc.strerror or exc})") from None
+    if not os.access(run_dir, os.W_OK | os.X_OK):
+        unlock_run_folder(run_dir)
+        raise CLIError(f"{flag} {run_dir}: the run folder cannot be written (no write permission)")
 
 
 def segment_seed(seed: int, segment: int) -> int:
@@ -175,6 +223,7 @@ def progress_logging_algorithm(base: type[BaseAlgorithm], run_dir: str, env_name
     class ProgressLogging(base):  # type: ignore[valid-type, misc]
         def learn(self, total_timesteps: int, callback: Any = None, **kwargs: Any) -> Any:
             _check_run_folder(run_dir, env_name, f"train ({PROGRESS_FILE})")
+            claim_run_folder(run_dir, "train into")  # (this process' own resume holds it already)
             return super().learn(total_timesteps, callback=[ProgressLog(run_dir), *_callback_list(callback)], **kwargs)
 
     return _renamed_like(ProgressLogging, base)
@@ -284,9 +333,11 @@ def _load_args(run_dir: str) -> tuple[argparse.Namespace, str]:
     ]
     if len(found) != 1:
         raise CLIError(f"--resume {run_dir}: expected one <env>/args.yml of rl-zoo3 in the run folder, found {len(found)}")
-    with open(os.path.join(found[0], "args.yml")) as fh:
-        saved = yaml.load(fh, Loader=yaml.UnsafeLoader)  # written by rl-zoo3 (an OrderedDict of the parsed flags)
-    return argparse.Namespace(**dict(saved)), found[0]
+    try:
+        saved = load_zoo_yaml(os.path.join(found[0], "args.yml"))  # rl-zoo3's OrderedDict of the parsed flags
+    except RunFileError as exc:
+        raise CLIError(f"--resume {run_dir}: {exc}") from None
+    return argparse.Namespace(**saved), found[0]
 
 
 def _rotated_name(name: str, segment: int) -> str | None:
@@ -299,8 +350,9 @@ def resume_state(run_dir: str) -> dict[str, Any]:
     """
     :param run_dir: the run folder to resume
     :return: its checkpoint state (nothing is changed)
-    :raises CLIError: for a folder that is not there, has no checkpoint (naming why: finished, or never checkpointed)
-        or a checkpoint whose model is missing
+    :raises CLIError: for a folder that is not there, has no checkpoint (naming why: finished, or never checkpointed),
+        a state key that is missing or of the wrong type (naming the file and the key), a path in it that leads out of
+        the folder, or a model that is missing or was saved at other env steps than the state's
     """
     if not os.path.isdir(run_dir):
         raise CLIError(f"--resume {run_dir}: no such folder")
@@ -316,11 +368,28 @@ def resume_state(run_dir: str) -> dict[str, Any]:
             else "it was started without --checkpoint-every, or stopped before its first checkpoint"
         )
         raise CLIError(f"--resume {run_dir}: no checkpoint ({STATE_FILE}) in the run folder: {why}")
-    if not {"argv", "every"} <= set(state):
-        raise CLIError(f"--resume {run_dir}: {STATE_FILE} was not written by python -m sb3_branching train")
-    zip_path = os.path.join(run_dir, state["zip"])
-    if not os.path.isfile(zip_path):
-        raise CLIError(f"--resume {run_dir}: the checkpoint's model {zip_path} is missing")
+    path = os.path.join(run_dir, STATE_FILE)
+    argv, version = state.get("argv"), state.get(VERSION_KEY, "")
+    if not (isinstance(argv, list) and all(isinstance(arg, str) for arg in argv)):
+        got = f"got {argv!r}" if "argv" in state else "missing (not written by python -m sb3_branching train?)"
+        raise CLIError(f"--resume {run_dir}: {path}: key 'argv': expected the start's arguments (strings), {got}")
+    if not isinstance(version, str):
+        raise CLIError(f"--resume {run_dir}: {path}: key {VERSION_KEY!r}: expected a version string, got {version!r}")
+    try:
+        check_count(path, state, "every", least=1)
+        check_count(path, state, "segment", required=False)
+        check_checkpoint_files(run_dir, state)
+    except CheckpointError as exc:
+        raise CLIError(f"--resume {run_dir}: {exc}") from None
+    _load_args(run_dir)  # read (safely) before anything is changed
+    written, running = state.get(VERSION_KEY), _package_version()
+    if written is not None and written != running:
+        print(
+            f"warning: --resume {run_dir}: its checkpoint was written by sb3_branching {written}, this is sb3_branching "
+            f"{running}",
+            file=sys.stderr,
+            flush=True,
+        )
     return state
 
 
@@ -337,6 +406,7 @@ def prepare_resume(run_dir: str, state: dict[str, Any]) -> dict[str, Any]:
     :raises CLIError: for Monitor logs that do not match the checkpoint (missing or shorter) or a progress log that is
         no CSV table; nothing is changed then
     """
+    remove_stale_temporaries(run_dir)  # of a writer killed before its rename (the run folder is locked)
     segment = int(state.get("segment", 0))
     sizes: dict[str, int] = {}  # the logs after the renames
     present: dict[str, int] = {}  # the same logs under the names they have now

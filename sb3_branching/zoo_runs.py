@@ -1,6 +1,12 @@
 """
-Trained rl-zoo3 runs for ``enjoy`` and ``record-video``: finding a run's model (``get_model_path``), its saved
-hyperparameters and the test env built from them (``create_test_env``).
+Trained rl-zoo3 runs for ``enjoy`` and ``record-video``: finding a run's model (``get_model_path``, or the latest
+checkpoint of ``train --checkpoint-every``), its saved hyperparameters and the test env built from them
+(``create_test_env``).
+
+The run folder's ``config.yml`` and ``args.yml`` are read with the safe loader of
+:mod:`sb3_branching.common.run_folder` first: one with a tag rl-zoo3 does not write (``!!python/object/apply:...``)
+or a ``normalize`` string that is no literal is refused, naming it, before rl-zoo3's ``get_saved_hyperparams`` (which
+reads ``config.yml`` with ``yaml.UnsafeLoader`` and evaluates that string) sees it.
 """
 
 from __future__ import annotations
@@ -11,9 +17,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_branching.common.checkpoints import STATE_FILE, CheckpointError, check_checkpoint_files, read_checkpoint
+from sb3_branching.common.run_folder import RunFileError, load_zoo_yaml
 from sb3_branching.common.save_util import ModelLoadError
 from sb3_branching.zoo import (
     CLIError,
@@ -76,11 +83,59 @@ def _test_env_kwargs(hyperparams: dict[str, Any], params_dir: str) -> dict[str, 
     env_kwargs = dict(hyperparams.pop("env_kwargs", None) or {})
     args_file = os.path.join(params_dir, "args.yml")
     if os.path.isfile(args_file):
-        with open(args_file) as fh:
-            saved_args = yaml.load(fh, Loader=yaml.UnsafeLoader)  # written by rl-zoo3 (an OrderedDict)
+        saved_args = _safe_yaml(args_file)
         if saved_args.get("env_kwargs") is not None:
             env_kwargs = dict(saved_args["env_kwargs"])
     return env_kwargs
+
+
+def _safe_yaml(path: str) -> dict[str, Any]:
+    """:func:`~sb3_branching.common.run_folder.load_zoo_yaml`, its error a :class:`CLIError`."""
+    try:
+        return load_zoo_yaml(path)
+    except RunFileError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def _check_saved_config(params_dir: str) -> None:
+    """
+    Check ``config.yml`` before rl-zoo3's ``get_saved_hyperparams`` reads it unsafely (module docstring).
+
+    :raises CLIError: naming the file, for a tag rl-zoo3 does not write or a ``normalize`` string that is no literal
+    """
+    config_file = os.path.join(params_dir, "config.yml")
+    if not os.path.isfile(config_file):
+        return
+    normalize = _safe_yaml(config_file).get("normalize")
+    if isinstance(normalize, str):
+        try:
+            parse_literal(normalize)
+        except (SyntaxError, ValueError, TypeError):
+            raise CLIError(
+                f'{config_file}: normalize {normalize!r} is not a literal (e.g. "dict(norm_obs=True)"); it would be '
+                "evaluated as code"
+            ) from None
+
+
+def _last_checkpoint(run_dir: str, found: tuple[str, str] | None) -> tuple[int, str, str | None] | None:
+    """
+    The latest checkpoint of a run: ``train --checkpoint-every``'s (``checkpoint.json``, its paths checked) or
+    rl-zoo3's ``--save-freq`` one (``found``: ``get_model_path``'s name prefix and path), the one with more steps.
+
+    :return: its env steps, model zip and ``VecNormalize`` statistics folder (``None``: the run's), or ``None``
+    """
+    candidates: list[tuple[int, str, str | None]] = []
+    if found is not None:
+        candidates.append((int(found[0].split("-")[1]), found[1], None))
+    try:
+        state = read_checkpoint(run_dir)
+        if state is not None:
+            zip_path = check_checkpoint_files(run_dir, state)
+            stats = os.path.dirname(os.path.join(run_dir, state["vecnormalize"])) if "vecnormalize" in state else None
+            candidates.append((int(state["num_timesteps"]), zip_path, stats))
+    except CheckpointError as exc:
+        raise CLIError(f"--load-last-checkpoint: {exc}") from None
+    return max(candidates, key=lambda candidate: candidate[0]) if candidates else None
 
 
 def _info_keywords(hyperparams: dict[str, Any], source: str) -> tuple[str, ...]:
@@ -154,10 +209,10 @@ def find_run(args: argparse.Namespace) -> TrainedRun:
     :raises CLIError: for an unknown algorithm or env id, bad ``--env-kwargs``, ``--n-envs < 1``, a missing run folder
         or model (naming the path)
     """
-    from huggingface_sb3 import EnvironmentName
+    from huggingface_sb3 import EnvironmentName, ModelName
     from rl_zoo3 import get_saved_hyperparams
     from rl_zoo3.exp_manager import ExperimentManager
-    from rl_zoo3.utils import get_model_path
+    from rl_zoo3.utils import get_latest_run_id, get_model_path
 
     if args.n_envs < 1:
         raise CLIError(f"--n-envs must be >= 1, got {args.n_envs}")
@@ -167,15 +222,30 @@ def find_run(args: argparse.Namespace) -> TrainedRun:
     cli_env_kwargs = _literal_items(args.env_kwargs, "--env-kwargs")
     env_name = EnvironmentName(args.env)
     checkpoint = None if args.load_checkpoint is None else str(args.load_checkpoint)
+    hint = " (--exp-id 0 takes the latest run; pass --exp-id N for another)" if args.exp_id == 0 else ""
+    no_checkpoint = ""
     try:
         name_prefix, model_path, run_dir = get_model_path(
             args.exp_id, args.folder, args.algo, env_name, args.load_best, checkpoint, args.load_last_checkpoint
         )
+        zoo_checkpoint: tuple[str, str] | None = (name_prefix, model_path)
     except (AssertionError, ValueError) as exc:
-        hint = " (--exp-id 0 takes the latest run; pass --exp-id N for another)" if args.exp_id == 0 else ""
-        raise CLIError(f"{exc}{hint}") from None
+        if not args.load_last_checkpoint or not str(exc).startswith("No checkpoint found"):
+            raise CLIError(f"{exc}{hint}") from None
+        exp_id = get_latest_run_id(os.path.join(args.folder, args.algo), env_name) if args.exp_id == 0 else args.exp_id
+        run_dir, zoo_checkpoint = os.path.join(args.folder, args.algo, f"{env_name}_{exp_id}"), None
+        no_checkpoint = f"{exc}{hint}"
+    stats_override = None
+    if args.load_last_checkpoint:
+        last = _last_checkpoint(run_dir, zoo_checkpoint)
+        if last is None:
+            raise CLIError(f"{no_checkpoint} (and no {os.path.join(run_dir, STATE_FILE)} of --checkpoint-every)")
+        steps, model_path, stats_override = last
+        name_prefix = f"checkpoint-{steps}-{ModelName(args.algo, env_name)}"
     params_dir = os.path.join(run_dir, env_name)
+    _check_saved_config(params_dir)
     hyperparams, stats_path = get_saved_hyperparams(params_dir, norm_reward=args.norm_reward, test_mode=True)
+    stats_path = stats_override or stats_path
     env_kwargs = {**_test_env_kwargs(hyperparams, params_dir), **cli_env_kwargs}
     info_keywords = _info_keywords(hyperparams, os.path.join(params_dir, "config.yml"))
     atari_like = ExperimentManager.is_atari(env_name.gym_id) or ExperimentManager.is_minigrid(env_name.gym_id)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import yaml
 
+from sb3_branching.common.run_folder import unlock_run_folder
 from sb3_branching.zoo import (
     CLIError,
     algorithm_class,
@@ -31,6 +32,7 @@ from sb3_branching.zoo import (
 )
 from sb3_branching.zoo_resume import (
     CheckpointPlan,
+    claim_run_folder,
     finish_run,
     prepare_resume,
     resume_run,
@@ -180,32 +182,42 @@ def _checkpoint_plan(argv: Sequence[str], setup: _TrainSetup, every: int) -> Che
     return CheckpointPlan(run_dir, every, _saved_argv(argv), env_name, verbose=zoo.verbose)
 
 
-def _run_logs(zoo: argparse.Namespace, plan: CheckpointPlan | None) -> contextlib.AbstractContextManager[None]:
+def _run_logs(
+    zoo: argparse.Namespace, plan: CheckpointPlan | None
+) -> tuple[contextlib.AbstractContextManager[None], str | None]:
     """
-    The checkpoints of ``plan`` and the progress log of the run rl-zoo3 is about to create (``<run>/progress.csv``);
-    nothing for ``-optimize`` (its trials have no run folder) or ``--uuid`` (rl-zoo3 draws the folder's name).
+    The checkpoints of ``plan`` and the progress log of the run rl-zoo3 is about to create (``<run>/progress.csv``;
+    its ``learn`` locks the folder); nothing for ``-optimize`` (its trials have no run folder) or ``--uuid`` (rl-zoo3
+    draws the folder's name). Also the run folder (``None`` for those two).
     """
     if plan is not None:
-        return zoo_checkpoints(zoo.algo, plan)
+        return zoo_checkpoints(zoo.algo, plan), plan.run_dir
     if zoo.optimize or zoo.uuid:
-        return contextlib.nullcontext()
+        return contextlib.nullcontext(), None
     run_dir, env_name = run_dir_of(zoo.log_folder, zoo.algo, zoo.env)
-    return zoo_progress_log(zoo.algo, run_dir, env_name)
+    return zoo_progress_log(zoo.algo, run_dir, env_name), run_dir
 
 
 def _resume(run_dir: str) -> None:
-    """``train --resume RUN_DIR``: the run's start flags from its checkpoint, its entry without pretraining."""
-    state = resume_state(run_dir)
-    extra, rest = _train_parser().parse_known_args(list(state["argv"]))
-    setup = _setup_train(extra, rest, resuming=True)
+    """
+    ``train --resume RUN_DIR``: the run folder locked and checked, then the run's start flags from its checkpoint,
+    its entry without pretraining.
+    """
+    claim_run_folder(run_dir, "--resume")
     try:
-        state = prepare_resume(run_dir, state)
-        with zoo_vec_env(setup.choice):
-            plan = resume_run(run_dir, state, setup.conf)
+        state = resume_state(run_dir)
+        extra, rest = _train_parser().parse_known_args(list(state["argv"]))
+        setup = _setup_train(extra, rest, resuming=True)
+        try:
+            state = prepare_resume(run_dir, state)
+            with zoo_vec_env(setup.choice):
+                plan = resume_run(run_dir, state, setup.conf)
+        finally:
+            if setup.tmp is not None:
+                os.unlink(setup.tmp)
+        finish_run(plan)
     finally:
-        if setup.tmp is not None:
-            os.unlink(setup.tmp)
-    finish_run(plan)
+        unlock_run_folder(run_dir)
 
 
 def train(argv: Sequence[str] | None = None) -> None:
@@ -251,11 +263,16 @@ def train(argv: Sequence[str] | None = None) -> None:
         return
     setup = _setup_train(extra, rest)
     plan = None if extra.checkpoint_every is None else _checkpoint_plan(argv, setup, extra.checkpoint_every)
+    run_logs, run_dir = _run_logs(setup.zoo, plan)
     try:
-        with zoo_vec_env(setup.choice), _run_logs(setup.zoo, plan):
-            _run_zoo_train(setup.forwarded)
+        try:
+            with zoo_vec_env(setup.choice), run_logs:
+                _run_zoo_train(setup.forwarded)
+        finally:
+            if setup.tmp is not None:
+                os.unlink(setup.tmp)
+        if plan is not None:
+            finish_run(plan)
     finally:
-        if setup.tmp is not None:
-            os.unlink(setup.tmp)
-    if plan is not None:
-        finish_run(plan)
+        if run_dir is not None:
+            unlock_run_folder(run_dir)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 
 import gymnasium as gym
@@ -121,6 +122,25 @@ def test_record_video_errors_name_the_path_or_flag(runs, flags, message, capsys)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith(f"{cli.PROG} record-video: error: ") and message.format(runs=runs) in err
+
+
+@pytest.mark.parametrize("hidden", ["IMAGEIO_FFMPEG_EXE", "FFMPEG_BINARY"])
+def test_record_video_without_an_ffmpeg_binary_names_it_and_writes_nothing(runs, tmp_path, hidden) -> None:
+    """MoviePy is installed, its ffmpeg binary is not there (a path to nothing, no ffmpeg on PATH): a real process
+    exits 2 with one line naming what is missing and how to install it, and leaves no video folder."""
+    env = {**os.environ, hidden: str(tmp_path / "no" / "ffmpeg"), "PATH": str(tmp_path / "empty")}
+    out = tmp_path / "videos"
+    cmd = [sys.executable, "-m", "sb3_branching", "record-video", "--algo", "bppo", "--env", PIXELS,
+           "-f", os.path.join(runs, "logs"), "-n", "5", "-o", str(out)]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 2, result.stderr[-2000:]
+    lines = result.stderr.strip().splitlines()
+    assert lines == [
+        f"{cli.PROG} record-video: error: no ffmpeg for MoviePy: {hidden}={tmp_path / 'no' / 'ffmpeg'} is not an "
+        "executable file; pip install imageio-ffmpeg (its wheels bundle ffmpeg), or install ffmpeg (e.g. apt-get "
+        "install ffmpeg), or point IMAGEIO_FFMPEG_EXE at one"
+    ]
+    assert "MoviePy is not installed" not in result.stderr and not out.exists()
 
 
 def test_record_video_refuses_an_env_without_frames(runs, capsys) -> None:

@@ -10,10 +10,6 @@ import glob
 import gzip
 import json
 import os
-import signal
-import subprocess
-import sys
-import time
 import warnings
 
 import gymnasium as gym
@@ -21,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from run_helpers import TOY, exit_message, kill_after_checkpoint, model_zip_stub, train_process
 
 import sb3_branching  # noqa: F401  (registers the ids)
 from sb3_branching import cli
@@ -30,59 +27,16 @@ from sb3_branching.common.checkpoints import (
     compress_monitor_logs,
     cut_monitor_logs,
     monitor_sizes,
-    read_checkpoint,
 )
 from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
-from sb3_branching.report import ProgressLogError, load_episodes, read_progress_log
+from sb3_branching.report import load_episodes, read_progress_log
 
-TOY = "sb3_branching/HybridTarget-v0"
 PIXELS = "sb3_branching/HybridTargetPixels-v0"
 EPISODE = 8  # HybridTargetEnv's episode length: every episode is 8 steps
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-def _train(cwd, args: list[str], log: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "sb3_branching", "train", *args]
-    return subprocess.Popen(cmd, cwd=cwd, stdout=open(os.path.join(cwd, log), "w"), stderr=subprocess.STDOUT, env=ENV)
-
-
-def _progress_past(run_dir: str, num_timesteps: int) -> bool:
-    """Whether the run's progress log has a row past ``num_timesteps`` env steps."""
-    try:
-        progress = read_progress_log(os.path.join(run_dir, PROGRESS_FILE))
-    except ProgressLogError:  # (not there yet, or being rewritten with a new column at this instant)
-        return False
-    steps = pd.to_numeric(progress.get(TIMESTEPS_KEY, pd.Series(dtype=float)), errors="coerce")
-    return bool((steps > num_timesteps).any())
-
-
-def _kill_after_checkpoint(
-    proc: subprocess.Popen, run_dir: str, after: int = 0, timeout: float = 120.0, progress: bool = False
-) -> dict:
-    """SIGKILL ``proc`` once it wrote a checkpoint past ``after`` env steps and an episode finished after it (with
-    ``progress``: and a progress row was logged after it); return the last state."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, f"training ended (rc {proc.returncode}) before it could be killed"
-        state = read_checkpoint(run_dir)  # (replaced atomically: never half-written)
-        try:
-            logged = sum(os.path.getsize(p) for p in glob.glob(f"{run_dir}/*.monitor.csv"))
-        except FileNotFoundError:  # a log renamed by a resume meanwhile
-            continue
-        if state is None or state["num_timesteps"] <= after or logged <= sum(state["monitor_bytes"].values()):
-            time.sleep(0.02)
-            continue
-        if not progress or _progress_past(run_dir, state["num_timesteps"]):
-            proc.send_signal(signal.SIGKILL)
-            assert proc.wait(30) == -signal.SIGKILL
-            return read_checkpoint(run_dir)
-        time.sleep(0.02)
-    proc.kill()
-    raise AssertionError(f"no checkpoint in {run_dir} after {timeout} s")
 
 
 def _resume(cwd, run_dir: str, log: str) -> str:
-    proc = _train(cwd, ["--resume", run_dir], log)
+    proc = train_process(cwd, ["--resume", run_dir], log)
     assert proc.wait(300) == 0, open(os.path.join(cwd, log)).read()[-3000:]
     return open(os.path.join(cwd, log)).read()
 
@@ -113,9 +67,9 @@ def test_killed_run_resumes_to_its_budget(algo: str, tmp_path) -> None:
     """SIGKILL after a checkpoint, resume: the budget is reached, the schedules go on, every episode is logged once."""
     budget, every, flags, updates = RUNS[algo]
     args = ["--algo", algo, "--env", TOY, "-n", str(budget), "--seed", "3", "-f", "logs", "--eval-freq", "-1"]
-    proc = _train(tmp_path, [*args, *flags, "--checkpoint-every", str(every), "--verbose", "0"], "start.log")
+    proc = train_process(tmp_path, [*args, *flags, "--checkpoint-every", str(every), "--verbose", "0"], "start.log")
     run_dir = f"logs/{algo}/sb3_branching-HybridTarget-v0_1"
-    state = _kill_after_checkpoint(proc, str(tmp_path / run_dir), progress=True)
+    state = kill_after_checkpoint(proc, str(tmp_path / run_dir), progress=True)
     assert state["num_timesteps"] % every == 0 and 0 < state["num_timesteps"] < budget
     killed_progress = read_progress_log(str(tmp_path / run_dir / PROGRESS_FILE))
     killed_log = (tmp_path / run_dir / "0.monitor.csv").read_bytes()
@@ -162,9 +116,9 @@ def test_twice_killed_run_keeps_each_segment(tmp_path) -> None:
     args = ["--algo", "bppo", "--env", TOY, "-n", str(budget), "--seed", "0", "-f", "logs", "--eval-freq", "-1"]
     args += ["-params", "n_steps:128", "n_epochs:1", "--checkpoint-every", "512", "--verbose", "0"]
     run_dir = "logs/bppo/sb3_branching-HybridTarget-v0_1"
-    first = _kill_after_checkpoint(_train(tmp_path, args, "start.log"), str(tmp_path / run_dir))
-    resumed = _train(tmp_path, ["--resume", run_dir], "resume1.log")
-    second = _kill_after_checkpoint(resumed, str(tmp_path / run_dir), after=first["num_timesteps"])
+    first = kill_after_checkpoint(train_process(tmp_path, args, "start.log"), str(tmp_path / run_dir))
+    resumed = train_process(tmp_path, ["--resume", run_dir], "resume1.log")
+    second = kill_after_checkpoint(resumed, str(tmp_path / run_dir), after=first["num_timesteps"])
     assert second["segment"] == 1 and second["num_timesteps"] > first["num_timesteps"]
     assert second["monitor_bytes"]["0.s0.monitor.csv"] == first["monitor_bytes"]["0.monitor.csv"]
     out = _resume(tmp_path, run_dir, "resume2.log")
@@ -240,7 +194,7 @@ def test_resumed_demo_run_is_not_pretrained_again(algo: str, tmp_path) -> None:
     args = ["--algo", algo, "--env", PIXELS, "-conf", "demo.yml", "--demos", "demos", "--seed", "0", "-f", "logs"]
     args += ["--eval-freq", "-1", "--checkpoint-every", "256", "--verbose", "1"]
     run_dir = f"logs/{algo}/sb3_branching-HybridTargetPixels-v0_1"
-    state = _kill_after_checkpoint(_train(tmp_path, args, "start.log"), str(tmp_path / run_dir))
+    state = kill_after_checkpoint(train_process(tmp_path, args, "start.log"), str(tmp_path / run_dir))
     assert state["num_timesteps"] < DEMO_ENTRIES[algo]["learning_starts"] if algo == "bdq" else True
     start = (tmp_path / "start.log").read_text()
     assert "| pretrain/" in start and "LearnFromDemonstrations:" in start
@@ -266,31 +220,24 @@ def test_resumed_demo_run_is_not_pretrained_again(algo: str, tmp_path) -> None:
 
 
 # --- errors ----------------------------------------------------------------------------------------------------------
-def _exit_message(capsys, argv: list[str]) -> str:
-    with pytest.raises(SystemExit) as info:
-        cli.main(argv)
-    assert info.value.code == 2
-    return capsys.readouterr().err
-
-
 def test_resume_without_checkpoint_is_a_clear_error(tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)
     cli.main(["train", "--algo", "bppo", "--env", TOY, "-n", "128", "-f", "logs", "--eval-freq", "-1",
               "-params", "n_steps:64", "--verbose", "0"])  # fmt: skip
     run_dir = "logs/bppo/sb3_branching-HybridTarget-v0_1"
-    err = _exit_message(capsys, ["train", "--resume", run_dir])
+    err = exit_message(capsys, ["train", "--resume", run_dir])
     assert f"--resume {run_dir}: no checkpoint (checkpoint.json) in the run folder" in err
     assert "finished (final model sb3_branching-HybridTarget-v0.zip" in err
     os.unlink(os.path.join(run_dir, "sb3_branching-HybridTarget-v0.zip"))  # as a run killed before its first checkpoint
-    assert "started without --checkpoint-every, or stopped before its first checkpoint" in _exit_message(
+    assert "started without --checkpoint-every, or stopped before its first checkpoint" in exit_message(
         capsys, ["train", "--resume", run_dir]
     )
-    assert "--resume logs/nothing: no such folder" in _exit_message(capsys, ["train", "--resume", "logs/nothing"])
-    err = _exit_message(capsys, ["train", "--resume", run_dir, "-n", "10"])
+    assert "--resume logs/nothing: no such folder" in exit_message(capsys, ["train", "--resume", "logs/nothing"])
+    err = exit_message(capsys, ["train", "--resume", run_dir, "-n", "10"])
     assert "--resume RUN_DIR takes no other flags" in err and "'-n', '10'" in err
-    err = _exit_message(capsys, ["train", "--algo", "bppo", "--env", TOY, "--checkpoint-every", "0"])
+    err = exit_message(capsys, ["train", "--algo", "bppo", "--env", TOY, "--checkpoint-every", "0"])
     assert "--checkpoint-every must be >= 1 env step, got 0" in err
-    err = _exit_message(capsys, ["train", "--algo", "bppo", "--env", TOY, "--checkpoint-every", "64", "--uuid"])
+    err = exit_message(capsys, ["train", "--algo", "bppo", "--env", TOY, "--checkpoint-every", "64", "--uuid"])
     assert "--checkpoint-every cannot be combined with --uuid" in err
     assert sorted(os.listdir("logs/bppo")) == ["sb3_branching-HybridTarget-v0_1"]  # nothing was created
 
@@ -299,10 +246,10 @@ def test_resume_with_a_monitor_log_gone_names_it(tmp_path, capsys) -> None:
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "checkpoint-64").mkdir()
-    (run_dir / "checkpoint-64" / "model.zip").write_bytes(b"")
+    model_zip_stub(run_dir / "checkpoint-64" / "model.zip", 64)
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": {"0.s0.monitor.csv": 10}}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
-    err = _exit_message(capsys, ["train", "--resume", str(run_dir)])
+    err = exit_message(capsys, ["train", "--resume", str(run_dir)])
     assert f"{run_dir / '0.s0.monitor.csv'}: Monitor log of the checkpoint is missing" in err
 
 
@@ -353,7 +300,7 @@ def _run_with_a_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "checkpoint-64").mkdir()
-    (run_dir / "checkpoint-64" / "model.zip").write_bytes(b"")
+    model_zip_stub(run_dir / "checkpoint-64" / "model.zip", 64)
     _monitor_log(run_dir / "0.monitor.csv", ["1.0,8,0.5\n", "2.0,8,1.0\n"])
     return run_dir, (run_dir / "0.monitor.csv").read_bytes()
 
@@ -364,7 +311,7 @@ def test_refused_resume_changes_no_log(tmp_path, capsys) -> None:
     sizes = {"0.monitor.csv": len(before) - 10, "1.monitor.csv": 20}
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": sizes}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
-    err = _exit_message(capsys, ["train", "--resume", str(run_dir)])
+    err = exit_message(capsys, ["train", "--resume", str(run_dir)])
     assert f"{run_dir / '1.monitor.csv'}: Monitor log of the checkpoint is missing" in err
     assert (run_dir / "0.monitor.csv").read_bytes() == before and not (run_dir / "0.s0.monitor.csv").exists()
     assert json.loads((run_dir / STATE_FILE).read_text())["monitor_bytes"] == sizes  # the state is unchanged too
@@ -377,7 +324,7 @@ def test_resume_with_a_broken_progress_log_names_it_and_changes_nothing(tmp_path
     (run_dir / PROGRESS_FILE).write_text("time/total_timesteps,train/loss\n32,0.5\n64\n96,0.25\n")
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": {"0.monitor.csv": len(before) - 10}}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
-    err = _exit_message(capsys, ["train", "--resume", str(run_dir)])
+    err = exit_message(capsys, ["train", "--resume", str(run_dir)])
     assert f"--resume {run_dir}: {run_dir / PROGRESS_FILE}: line 3 has 1 fields, the header 2; remove the file" in err
     assert (run_dir / "0.monitor.csv").read_bytes() == before and not (run_dir / "0.s0.monitor.csv").exists()
     assert (run_dir / PROGRESS_FILE).read_text().endswith("96,0.25\n")

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import zipfile
 
+import cloudpickle
 import pytest
 from stable_baselines3 import PPO
 from test_saving import TESTS, build
@@ -124,6 +125,8 @@ def test_pickle_imports_follow_the_memo_and_refuse_a_damaged_pickle():
     raw = pickle.dumps([os.path.join, os.path.join, zipfile.ZipFile], protocol=4)  # the second join: a memo get
     assert pickle_imports(raw) == [f"{os.path.join.__module__}.join", "zipfile.ZipFile"]
     assert pickle_imports(b"cos\nsystem\n.") == ["os.system"]  # protocol 0 (GLOBAL)
+    for protocol in range(6):  # a function saved by value (older SB3 zips' schedules): its bytecode is in the pickle
+        assert "cloudpickle.cloudpickle._make_function" in pickle_imports(cloudpickle.dumps(lambda x: x, protocol))
     with pytest.raises(ValueError, match="pickle exhausted before seeing STOP"):
         pickle_imports(raw[:-1])
 

@@ -14,7 +14,11 @@ of every ``*.monitor.csv`` of the folder at the checkpoint), ``wall_s`` (trainin
 the caller adds (``extra_state``). :class:`TrainingCheckpoints` writes a checkpoint every ``every`` env steps,
 between two rollouts (after the update of the previous one, so the weights, the optimizer, the replay buffer and
 ``num_timesteps`` agree): first the files into a new ``checkpoint-<N>/``, then the state, then it removes the older
-checkpoints. A process killed before the state is written leaves the previous checkpoint in charge.
+checkpoints. A process killed before the state is written leaves the previous checkpoint in charge. A finished run
+removes the state first, then the checkpoints (:func:`remove_checkpoints`): killed in between, it is a finished run.
+
+Before a checkpoint is resumed, every key of its state is checked (:func:`check_state`), and the files it names
+(:func:`check_checkpoint_files`): paths inside the run folder only, the model zip's own ``num_timesteps`` the state's.
 
 Resuming a run (:func:`cut_monitor_logs`) cuts every Monitor log back to its size at the checkpoint and removes the
 logs created after it: the episodes that finished after the checkpoint are trained again and logged once, not twice.
@@ -37,13 +41,18 @@ import glob
 import gzip
 import json
 import os
+import re
 import shutil
 import time
+import zipfile
+import zlib
+from collections.abc import Callable
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
+from sb3_branching.common.run_folder import RunFileError, confined_path
 from sb3_branching.common.save_util import atomic_path, atomic_write
 
 __all__ = [
@@ -51,7 +60,10 @@ __all__ = [
     "STATE_FILE",
     "CheckpointError",
     "TrainingCheckpoints",
+    "check_checkpoint_files",
+    "check_count",
     "check_monitor_logs",
+    "check_state",
     "compress_monitor_logs",
     "compress_run_logs",
     "cut_monitor_logs",
@@ -59,7 +71,9 @@ __all__ = [
     "monitor_sizes",
     "read_checkpoint",
     "remove_checkpoints",
+    "remove_stale_temporaries",
     "write_checkpoint",
+    "zip_num_timesteps",
 ]
 
 #: the state file of a run folder's latest checkpoint
@@ -67,6 +81,8 @@ STATE_FILE = "checkpoint.json"
 #: what SB3's Monitor log files end with (``stable_baselines3.common.monitor.Monitor.EXT``)
 MONITOR_SUFFIX = "monitor.csv"
 _CHECKPOINT_PREFIX = "checkpoint-"
+#: what :func:`~sb3_branching.common.save_util.atomic_path` names its temporary file beside the state or progress log
+_STALE_TEMPORARY = re.compile(rf"\.({re.escape(STATE_FILE)}|{re.escape(PROGRESS_FILE)})\.[0-9a-f]+\.tmp")
 
 
 class CheckpointError(RuntimeError):
@@ -77,7 +93,8 @@ def read_checkpoint(folder: str) -> dict[str, Any] | None:
     """
     :param folder: the run folder
     :return: the state of its latest checkpoint, or ``None`` when it has none
-    :raises CheckpointError: for a state file that is not a JSON object with ``zip`` and ``num_timesteps``
+    :raises CheckpointError: for a state file that is not a JSON object, or one of whose keys is missing or of the
+        wrong type (:func:`check_state`; the message names the file and the key)
     """
     path = os.path.join(folder, STATE_FILE)
     if not os.path.isfile(path):
@@ -87,9 +104,130 @@ def read_checkpoint(folder: str) -> dict[str, Any] | None:
             state = json.load(fh)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{path}: not a checkpoint state ({exc})") from None
-    if not isinstance(state, dict) or not {"zip", "num_timesteps"} <= set(state):
-        raise CheckpointError(f"{path}: not a checkpoint state (expected the keys 'zip' and 'num_timesteps')")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a checkpoint state (expected a JSON object, got {type(state).__name__})")
+    check_state(path, state)
     return state
+
+
+def _is_count(value: Any, least: int = 0) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= least
+
+
+def check_count(path: str, state: dict[str, Any], key: str, least: int = 0, required: bool = True) -> None:
+    """
+    :param path: the state file, for the message
+    :param state: its content
+    :param key: a key of an integer count
+    :param least: its smallest value
+    :param required: whether a state must have it
+    :raises CheckpointError: naming the file and the key, when it is missing (and ``required``), not an integer or
+        smaller than ``least``
+    """
+    if key not in state and not required:
+        return
+    if not _is_count(state.get(key), least):
+        got = f"got {state[key]!r}" if key in state else "missing"
+        raise CheckpointError(f"{path}: key {key!r}: expected an integer >= {least}, {got}")
+
+
+def check_state(path: str, state: dict[str, Any]) -> None:
+    """
+    Check the keys a :class:`TrainingCheckpoints` state has (its extra keys are its writer's to check).
+
+    :param path: the state file, for the messages
+    :param state: its content
+    :raises CheckpointError: naming the file and the first key that is missing or of the wrong type: ``zip`` (a
+        path), ``num_timesteps`` (an integer >= 0), ``monitor_bytes`` (Monitor log file name -> integer >= 0),
+        ``wall_s`` (a number >= 0), ``replay_buffer`` and ``vecnormalize`` (paths; optional)
+    """
+
+    def bad(key: str, expected: str) -> CheckpointError:
+        got = "missing" if key not in state else f"got {state[key]!r}"
+        return CheckpointError(f"{path}: key {key!r}: expected {expected}, {got}")
+
+    for key in ("zip", "replay_buffer", "vecnormalize"):
+        if (key == "zip" or key in state) and not (isinstance(state.get(key), str) and state[key]):
+            raise bad(key, "a path relative to the run folder")
+    check_count(path, state, "num_timesteps")
+    sizes = state["monitor_bytes"]
+    if not isinstance(sizes, dict):
+        raise bad("monitor_bytes", "a mapping of Monitor log names to sizes in bytes")
+    for name, size in sizes.items():
+        if os.path.basename(name) != name or not name.endswith(MONITOR_SUFFIX) or name.startswith("."):
+            raise CheckpointError(f"{path}: key 'monitor_bytes': {name!r} is not the name of a Monitor log of the folder")
+        if not _is_count(size):
+            raise CheckpointError(f"{path}: key 'monitor_bytes': {name!r}: expected a size in bytes >= 0, got {size!r}")
+    wall = state.get("wall_s", 0.0)
+    if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not wall >= 0:
+        raise bad("wall_s", "a number of seconds >= 0")
+
+
+def zip_num_timesteps(path: str) -> int:
+    """
+    The env steps a model zip was saved at, read from its ``data`` member (SB3's JSON; nothing is unpickled).
+
+    :param path: the model zip
+    :return: its ``num_timesteps``
+    :raises CheckpointError: for a file that is no SB3 model zip, or whose ``num_timesteps`` is not an integer
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, zlib.error, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{path}: not a model zip of SB3 ({exc})") from None
+    steps = data.get("num_timesteps") if isinstance(data, dict) else None
+    if not isinstance(steps, int) or not _is_count(steps):
+        raise CheckpointError(f"{path}: the model's num_timesteps is {steps!r}, not an integer >= 0")
+    return steps
+
+
+def check_checkpoint_files(folder: str, state: dict[str, Any]) -> str:
+    """
+    Check the files a state names before anything of them is loaded: each path (``zip``, ``replay_buffer``,
+    ``vecnormalize``) inside ``folder`` (relative, no ``..``, no symbolic link leading out), the model there, and the
+    model's ``num_timesteps`` that of the state.
+
+    :param folder: the run folder
+    :param state: its checkpoint state (:func:`read_checkpoint`)
+    :return: the model zip's path
+    :raises CheckpointError: naming the file and the key (or the zip and both counts)
+    """
+    path = os.path.join(folder, STATE_FILE)
+    for key in ("zip", "replay_buffer", "vecnormalize"):
+        if key in state:
+            try:
+                confined_path(folder, state[key], f"{path}: key {key!r}")
+            except RunFileError as exc:
+                raise CheckpointError(str(exc)) from None
+    zip_path = os.path.join(folder, state["zip"])
+    if not os.path.isfile(zip_path):
+        raise CheckpointError(f"the checkpoint's model {zip_path} is missing")
+    steps = zip_num_timesteps(zip_path)
+    if steps != state["num_timesteps"]:
+        raise CheckpointError(
+            f"{zip_path}: the model was saved at {steps} env steps, {path} says {state['num_timesteps']}; the "
+            "checkpoint's files do not belong together"
+        )
+    return zip_path
+
+
+def remove_stale_temporaries(folder: str) -> list[str]:
+    """
+    Remove the temporary files a killed writer of the state or the progress log left in ``folder``
+    (``.checkpoint.json.<hex>.tmp``, ``.progress.csv.<hex>.tmp``: :func:`~sb3_branching.common.save_util.atomic_path`'s
+    names); nothing else, and nothing in sub-folders. Call it only while no process writes there (under the lock).
+
+    :param folder: the run folder
+    :return: the paths removed
+    """
+    removed = []
+    for name in sorted(os.listdir(folder)):
+        path = os.path.join(folder, name)
+        if _STALE_TEMPORARY.fullmatch(name) and os.path.isfile(path) and not os.path.islink(path):
+            os.unlink(path)
+            removed.append(path)
+    return removed
 
 
 def write_checkpoint(folder: str, state: dict[str, Any]) -> None:
@@ -244,23 +382,43 @@ def compress_run_logs(folder: str, recursive: bool = True) -> list[str]:
     return compress_monitor_logs(folder, recursive) + _compress(sorted(glob.glob(pattern, recursive=recursive)))
 
 
-def remove_checkpoints(folder: str, keep: str | None = None, state: bool = False) -> None:
+def remove_checkpoints(
+    folder: str, keep: str | None = None, state: bool = False, on_removed: Callable[[str], None] | None = None
+) -> None:
     """
-    Remove the checkpoints of ``folder``: every ``checkpoint-*`` file or folder except ``keep``.
+    Remove the checkpoints of ``folder``: every ``checkpoint-*`` file or folder except ``keep``. With ``state``, the
+    state file goes first (the run is finished from then on, whatever is left), then the checkpoints: a process
+    killed in between leaves a run that ``--resume`` reports as finished, never a state naming a removed model.
 
     :param folder: the run folder
     :param keep: the name of one to keep (the current checkpoint's)
-    :param state: also remove the state file (``checkpoint.json``)
+    :param state: also remove the state file (``checkpoint.json``), first
+    :param on_removed: called with each path once it is removed
     """
-    for path in glob.glob(os.path.join(folder, _CHECKPOINT_PREFIX + "*")):
+    state_path = os.path.join(folder, STATE_FILE)
+    if state and os.path.exists(state_path):
+        os.unlink(state_path)
+        _fsync_folder(folder)
+        if on_removed is not None:
+            on_removed(state_path)
+    for path in sorted(glob.glob(os.path.join(folder, _CHECKPOINT_PREFIX + "*"))):
         if os.path.basename(path) == keep:
             continue
         if os.path.isdir(path) and not os.path.islink(path):
             shutil.rmtree(path)
         else:
             os.unlink(path)
-    if state and os.path.exists(os.path.join(folder, STATE_FILE)):
-        os.unlink(os.path.join(folder, STATE_FILE))
+        if on_removed is not None:
+            on_removed(path)
+
+
+def _fsync_folder(folder: str) -> None:
+    """Flush a folder's entries (an unlink) to the disk."""
+    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class TrainingCheckpoints(BaseCallback):

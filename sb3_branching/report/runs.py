@@ -25,6 +25,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from sb3_branching.common.run_folder import zoo_yaml_loader
 from sb3_branching.report.monitor import check_on_error, monitor_files, read_episodes
 from sb3_branching.report.progress import ProgressLogError, progress_log_file, read_progress_log
 
@@ -98,28 +99,6 @@ class RunInfo:
         return "; ".join(self.problems) or "no finished episode"
 
 
-def _yaml_loader() -> type:
-    """A safe YAML loader for the files rl-zoo3 writes: ``OrderedDict`` (a list of pairs) becomes a dict, other
-    ``python/...`` tags their plain value. Nothing is executed, whatever the file holds."""
-    import yaml
-
-    class ZooLoader(yaml.SafeLoader):
-        pass
-
-    def construct(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> Any:
-        if isinstance(node, yaml.MappingNode):
-            return loader.construct_mapping(node, deep=True)
-        if isinstance(node, yaml.SequenceNode):
-            items = loader.construct_sequence(node, deep=True)
-            if suffix.endswith("OrderedDict") and len(items) == 1 and isinstance(items[0], list):
-                return {key: value for key, value in items[0]}
-            return items
-        return loader.construct_scalar(node)  # type: ignore[arg-type]
-
-    ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/", construct)
-    return ZooLoader
-
-
 def _load_yaml(path: str) -> dict[str, Any]:
     import yaml
 
@@ -127,7 +106,7 @@ def _load_yaml(path: str) -> dict[str, Any]:
         return {}
     with open(path, encoding="utf-8", errors="replace") as fh:
         try:
-            data = yaml.load(fh, Loader=_yaml_loader())
+            data = yaml.load(fh, Loader=zoo_yaml_loader(strict=False))  # display only
         except yaml.YAMLError:
             return {}
     if isinstance(data, list) and all(isinstance(item, (list, tuple)) and len(item) == 2 for item in data):
