@@ -10,8 +10,9 @@ through ``ExperimentManager.default_vec_env_cls``, the class attribute rl-zoo3 r
 
 RayVecEnv's arguments come from the hyperparameter entry's ``ray_vec_env_kwargs`` (a mapping, or rl-zoo3's
 ``"dict(...)"`` string; ignored without ``--vec-env ray``, so MineRL entries can carry their resource hints), then
-``--ray-kwargs KEY:VALUE ...``, ``--envs-per-actor N`` and ``--ray-address ADDRESS`` (else ``RAY_ADDRESS``, a running
-``ray start`` cluster, or a local one).
+``--ray-kwargs KEY:VALUE ...``, ``--envs-per-actor N``, ``--ray-address ADDRESS`` (else ``RAY_ADDRESS``, a running
+``ray start`` cluster, or a local one) and ``--ray-connect-timeout SECONDS``. Before anything is created, Ray must import,
+the actor options pass Ray's own check, and a cluster must answer at the address within the connect timeout.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_branching.common.ray_runtime import check_reachable, require_ray
 from sb3_branching.common.ray_vec_env import RayVecEnv, check_arguments
 from sb3_branching.common.vec_env import SubprocVecEnv
 from sb3_branching.zoo import RAY_ENTRY_KEY, CLIError, parse_literal
@@ -42,12 +44,15 @@ __all__ = [
 ]
 
 VEC_ENV_CHOICES = ("dummy", "subproc", "ray")
-_RAY_FLAGS = ("--envs-per-actor", "--ray-address", "--ray-kwargs")
+_RAY_FLAGS = ("--envs-per-actor", "--ray-address", "--ray-kwargs", "--ray-connect-timeout")
+#: seconds a Ray cluster gets to answer at the address (RayVecEnv's connect_timeout)
+CONNECT_TIMEOUT = 60.0
 
 
 def add_vec_env_flags(parser: argparse.ArgumentParser) -> None:
     """
-    Add ``--vec-env``, ``--n-envs``, ``--envs-per-actor``, ``--ray-address`` and ``--ray-kwargs`` to ``parser``.
+    Add ``--vec-env``, ``--n-envs``, ``--envs-per-actor``, ``--ray-address``, ``--ray-kwargs`` and
+    ``--ray-connect-timeout`` to ``parser``.
 
     :param parser: train's own parser
     """
@@ -57,6 +62,13 @@ def add_vec_env_flags(parser: argparse.ArgumentParser) -> None:
     add("--envs-per-actor", type=int, default=None, metavar="N", help="--vec-env ray: envs stepped by each actor")
     add("--ray-address", default=None, metavar="ADDRESS", help="--vec-env ray: the cluster (default: RAY_ADDRESS)")
     add("--ray-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="--vec-env ray: RayVecEnv arguments")
+    add(
+        "--ray-connect-timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"--vec-env ray: seconds the cluster gets to answer (default {CONNECT_TIMEOUT:g})",
+    )
 
 
 def _ray_parameters() -> list[str]:
@@ -87,6 +99,8 @@ def _ray_kwargs(flags: argparse.Namespace, entry: dict[str, Any], source: str) -
         items.append(("envs_per_actor", flags.envs_per_actor, "--envs-per-actor"))
     if flags.ray_address is not None:
         items.append(("address", flags.ray_address, "--ray-address"))
+    if flags.ray_connect_timeout is not None:
+        items.append(("connect_timeout", flags.ray_connect_timeout, "--ray-connect-timeout"))
     valid = _ray_parameters()
     for key, value, where in items:
         if key not in valid:
@@ -134,7 +148,11 @@ class VecEnvChoice:
 
 
 def vec_env_choice(
-    flags: argparse.Namespace, entry: dict[str, Any], source: str, params: dict[str, str] | None = None
+    flags: argparse.Namespace,
+    entry: dict[str, Any],
+    source: str,
+    params: dict[str, str] | None = None,
+    check_cluster: bool = True,
 ) -> VecEnvChoice:
     """
     Read the ``--vec-env`` flags (and the entry's :data:`RAY_ENTRY_KEY`, which is removed from ``entry``).
@@ -143,9 +161,12 @@ def vec_env_choice(
     :param entry: the hyperparameter entry (``{}`` for a non-YAML ``-conf``)
     :param source: where the entry comes from, for the messages
     :param params: the ``-params`` items (key -> item as typed)
+    :param check_cluster: for ``--vec-env ray``, check that Ray imports and a cluster answers (``False``: the
+        arguments only)
     :return: the choice
     :raises CLIError: for a Ray flag without ``--vec-env ray``, a bad ``--n-envs`` (or one next to ``-params n_envs``),
-        ``-params ray_vec_env_kwargs``, an unknown RayVecEnv argument or a bad value (naming it)
+        ``-params ray_vec_env_kwargs``, an unknown RayVecEnv argument or a bad value (naming it); for ``--vec-env ray``
+        without Ray installed, or without a cluster answering at the address within ``connect_timeout``
     """
     params = params or {}
     kind = flags.vec_env or "dummy"
@@ -160,7 +181,27 @@ def vec_env_choice(
         raise CLIError(f"{', '.join(given)}: only with --vec-env ray (got --vec-env {kind})")
     ray_kwargs = _ray_kwargs(flags, entry, source) if kind == "ray" else {}
     entry.pop(RAY_ENTRY_KEY, None)
+    if kind == "ray" and check_cluster:
+        _check_cluster(ray_kwargs)
     return VecEnvChoice(kind, ray_kwargs)
+
+
+def _check_cluster(ray_kwargs: dict[str, Any]) -> None:
+    """
+    Check that Ray imports and that a cluster answers at the run's address within its connect timeout.
+
+    :param ray_kwargs: RayVecEnv's arguments (``connect_timeout`` set to :data:`CONNECT_TIMEOUT` if missing)
+    :raises CLIError: naming what is missing or the address that did not answer
+    """
+    try:
+        require_ray()
+    except ImportError as exc:
+        raise CLIError(f"--vec-env ray: {exc}") from None
+    ray_kwargs.setdefault("connect_timeout", CONNECT_TIMEOUT)
+    try:
+        check_reachable(ray_kwargs.get("address"), ray_kwargs["connect_timeout"])
+    except ConnectionError as exc:
+        raise CLIError(f"--vec-env ray: {exc} (--ray-address, RAY_ADDRESS; --ray-connect-timeout)") from None
 
 
 @contextmanager

@@ -9,6 +9,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
 
 import pytest
 import yaml
@@ -21,6 +27,7 @@ from sb3_branching.common.vec_env import SubprocVecEnv
 from sb3_branching.zoo import HYPERPARAMS_DIR, RAY_ENTRY_KEY
 from sb3_branching.zoo_vec_env import VecEnvChoice, add_vec_env_flags, drop_option, vec_env_choice, zoo_vec_env
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOY = "sb3_branching/HybridTarget-v0"
 TRAIN = ["train", "--algo", "ppo", "--env", TOY, "-n", "64", "--eval-freq", "-1", "-f", "logs", "--verbose", "0"]
 
@@ -41,7 +48,8 @@ def _train_error(args: list[str], capsys) -> str:
         (
             ["--vec-env", "ray", "--ray-kwargs", "bogus:1"],
             "RayVecEnv has no argument 'bogus'; valid: envs_per_actor, "
-            "actor_options, address, max_restarts, step_timeout, reset_timeout, close_timeout, transport",
+            "actor_options, address, max_restarts, step_timeout, reset_timeout, close_timeout, transport, "
+            "start_timeout, call_timeout, connect_timeout",
         ),
         (
             ["--vec-env", "ray", "--ray-kwargs", "step_timeout:-1"],
@@ -51,6 +59,17 @@ def _train_error(args: list[str], capsys) -> str:
         (["--vec-env", "ray", "--ray-kwargs", "envs_per_actor:four"], "expected KEY:VALUE with a Python literal"),
         (["--vec-env", "ray", "--envs-per-actor", "0"], "--envs-per-actor: envs_per_actor must be an integer >= 1, got 0"),
         (["--vec-env", "ray", "--ray-kwargs", "actor_options:{'max_restarts': 1}"], "use its max_restarts argument"),
+        (
+            ["--vec-env", "ray", "--ray-kwargs", "actor_options:{'num_cpus': 'one'}"],
+            "--ray-kwargs actor_options:{'num_cpus': 'one'}: actor_options {'num_cpus': 'one'}: The type of keyword "
+            "'num_cpus' must be",
+        ),
+        (
+            ["--vec-env", "ray", "--ray-kwargs", "actor_options:{'num_cpu': 1}"],
+            "actor_options {'num_cpu': 1}: Invalid option keyword num_cpu for actors. Valid ones are [",
+        ),
+        (["--vec-env", "ray", "--ray-connect-timeout", "0"], "connect_timeout must be a positive number of seconds"),
+        (["--ray-connect-timeout", "5"], "--ray-connect-timeout: only with --vec-env ray (got --vec-env dummy)"),
         (["--n-envs", "0"], "--n-envs must be >= 1, got 0"),
         (["--n-envs", "2", "-params", "n_envs:3"], "--n-envs 2 and -params n_envs:3: give one of them"),
         (["-params", "ray_vec_env_kwargs:{}"], "pass RayVecEnv arguments with --ray-kwargs KEY:VALUE"),
@@ -128,7 +147,7 @@ def _flags(*args: str) -> argparse.Namespace:
 def test_ray_choice_merges_entry_and_flags_and_configures_the_class():
     entry = {RAY_ENTRY_KEY: "dict(envs_per_actor=1, step_timeout=60, actor_options=dict(num_cpus=1))", "n_envs": 8}
     flags = _flags("--vec-env", "ray", "--envs-per-actor", "4", "--ray-kwargs", "reset_timeout:600", "--ray-address", "auto")
-    choice = vec_env_choice(flags, entry, "entry")
+    choice = vec_env_choice(flags, entry, "entry", check_cluster=False)  # no cluster at "auto" here
     assert RAY_ENTRY_KEY not in entry and entry == {"n_envs": 8}
     assert choice.ray_kwargs == {
         "envs_per_actor": 4,
@@ -144,19 +163,73 @@ def test_ray_choice_merges_entry_and_flags_and_configures_the_class():
 
 
 def test_project_entries_with_ray_kwargs_are_valid():
-    """The hyperparameter files' ray_vec_env_kwargs (MineRL resource hints) pass the same check as the flags."""
-    found = 0
+    """The hyperparameter files' ray_vec_env_kwargs (MineRL resource hints, every Doom entry's step timeout) pass the
+    same check as the flags."""
+    found = doom = 0
     for algo in ("bppo", "bdq", "ppo", "a2c"):
         with open(os.path.join(HYPERPARAMS_DIR, f"{algo}.yml")) as fh:
             for key, entry in yaml.safe_load(fh).items():
                 if RAY_ENTRY_KEY in entry:
-                    choice = vec_env_choice(_flags("--vec-env", "ray"), dict(entry), f"{algo}.yml {key}")
-                    assert choice.ray_kwargs["envs_per_actor"] >= 1, key
+                    source = f"{algo}.yml {key}"
+                    choice = vec_env_choice(_flags("--vec-env", "ray"), dict(entry), source, check_cluster=False)
+                    assert choice.ray_kwargs.get("envs_per_actor", 1) >= 1, key
                     found += 1
-    assert found >= 4
+                    if "Doom" in key:  # a hung engine is replaced instead of blocking the run for ever
+                        assert choice.ray_kwargs["step_timeout"] > 0, key
+                        doom += 1
+    assert found >= 4 and doom >= 4 * 4
 
 
 def test_drop_option_removes_an_option_and_its_values():
     argv = ["-params", "a:1", "b:2", "--seed", "0", "-f", "x", "--log-folder=y"]
     assert drop_option(argv, ("-params",), nargs=True) == ["--seed", "0", "-f", "x", "--log-folder=y"]
     assert drop_option(argv, ("-f", "--log-folder")) == ["-params", "a:1", "b:2", "--seed", "0"]
+
+
+# --- before anything is created: Ray installed, a cluster answering (no Ray cluster is started here) --------------
+def _silent_listener() -> socket.socket:
+    """A TCP server that accepts connections and never says anything (on every address: Ray resolves 127.0.0.1 to
+    this node's address)."""
+    server = socket.create_server(("0.0.0.0", 0))
+    threading.Thread(target=lambda: [server.accept() for _ in range(8)], daemon=True).start()
+    return server
+
+
+@pytest.mark.parametrize("listener", ["refused", "silent"])
+def test_a_ray_address_that_does_not_answer_is_a_one_line_error_within_the_connect_timeout(
+    listener, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.chdir(tmp_path)
+    server = _silent_listener() if listener == "silent" else None
+    port = 1 if server is None else server.getsockname()[1]
+    start = time.monotonic()
+    try:
+        error = _train_error(["--vec-env", "ray", "--ray-address", f"127.0.0.1:{port}", "--ray-connect-timeout", "2"], capsys)
+    finally:
+        if server is not None:
+            server.close()
+    assert time.monotonic() - start < 30
+    assert len(error.splitlines()) == 1, error
+    assert re.search(rf"--vec-env ray: no Ray cluster answered at [0-9.]+:{port} within 2.0 s \(", error), error
+    why = "nothing answered" if listener == "silent" else "refused"
+    assert why in error, error
+
+
+def test_vec_env_ray_without_ray_installed_is_a_one_line_error(tmp_path):
+    """``import ray`` fails (a shim package first on the path, as where Ray is not installed): exit 2, one line,
+    no run folder."""
+    shim = tmp_path / "shim" / "ray"
+    shim.mkdir(parents=True)
+    (shim / "__init__.py").write_text("raise ImportError(\"No module named 'ray'\")\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "shim"), REPO]), "OMP_NUM_THREADS": "1"}
+    env.pop("RAY_ADDRESS", None)
+    cmd = [sys.executable, "-m", "sb3_branching", *TRAIN, "--vec-env", "ray"]
+    out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stdout[-2000:] + out.stderr[-3000:]
+    error = out.stderr.strip()
+    assert error == (
+        "python -m sb3_branching train: error: --vec-env ray: RayVecEnv needs Ray: pip install 'sb3-branching[ray]' "
+        "(ray==2.60.*)"
+    ), error
+    assert not (tmp_path / "logs").exists()

@@ -19,7 +19,7 @@ import tempfile
 import pytest
 from ray_helpers import IN_PRIVATE_NETWORK, REPO
 
-RAY_TEST_MODULES = ["tests/test_ray_vec_env.py", "tests/test_vec_env_semantics.py"]
+RAY_TEST_MODULES = ["tests/test_ray_vec_env.py", "tests/test_ray_faults.py", "tests/test_vec_env_semantics.py"]
 
 
 def _unshare_prefix() -> list[str] | None:

@@ -108,6 +108,11 @@ def _monitor_rows(path: str) -> tuple[dict, list[dict[str, str]]]:
         (dict(actor_options="num_cpus=1"), "actor_options must be a dict of Ray actor options, got 'num_cpus=1'"),
         (dict(actor_options={"max_restarts": 2}), r"actor_options \['max_restarts'\]: RayVecEnv replaces failed"),
         (dict(transport="tcp"), r"transport must be one of \['socket', 'ray'\], got 'tcp'"),
+        (dict(start_timeout=0), "start_timeout must be a positive number of seconds or None, got 0"),
+        (dict(call_timeout="1"), "call_timeout must be a positive number of seconds or None, got '1'"),
+        (dict(connect_timeout=True), "connect_timeout must be a positive number of seconds or None, got True"),
+        (dict(actor_options={"num_cpus": "one"}), "The type of keyword 'num_cpus' must be"),
+        (dict(actor_options={"bogus": 1}), "Invalid option keyword bogus for actors"),
     ],
 )
 def test_bad_arguments_are_named(kwargs, message):
@@ -157,10 +162,11 @@ def test_close_releases_every_actor():
 @on_local_ray
 def test_an_env_that_fails_to_build_names_its_actor():
     with pytest.raises(
-        RuntimeError,
-        match=r"(?s)RayVecEnv actor 1 \(envs 1-1\) could not be started: ActorDiedError: .*no Minecraft on this node",
+        ActorRestartError,
+        match=r"(?s)RayVecEnv actor 1 \(envs 1-1\) could not be started \(1 times in a row \(max_restarts=0\)\): "
+        r"ActorDiedError: .*no Minecraft on this node",
     ):
-        RayVecEnv([functools.partial(toy_env, 0), failing_env])
+        RayVecEnv([functools.partial(toy_env, 0), failing_env], max_restarts=0)
 
 
 @on_local_ray

@@ -1,31 +1,15 @@
 """
-The actor side of :class:`~sb3_branching.common.ray_vec_env.RayVecEnv` and the channels the learner talks to it
-through.
-
-:class:`EnvHost` holds the envs of one Ray actor and steps them together, their observations stacked into arrays.
-A channel carries one command at a time to a host and brings back its outcome:
-
-* :class:`SocketChannel` (the default): the actor opens a TCP connection back to the learner (authenticated with a
-  random key, as ``multiprocessing`` does) and serves commands on it; Ray only places, watches and kills the actor.
-  A step costs about what a ``SubprocVecEnv`` pipe costs.
-* :class:`RayChannel`: each command is a Ray actor call (about a millisecond more per actor and step; works where
-  the actors cannot reach the learner, e.g. through Ray Client).
-
-Outcomes are ``("ok", value)``, ``("failed", cause)`` (the actor died or did not answer in time) or
-``("env error", exception)`` (the env raised). ``ray`` is imported only inside the functions that need it.
+The actor side of :class:`~sb3_branching.common.ray_vec_env.RayVecEnv`: :class:`EnvHost` holds the envs of one Ray
+actor and steps them together, their observations stacked into arrays, and serves the learner's commands over a
+channel (:mod:`sb3_branching.common.ray_channels`). Also the helpers both sides use on observations.
 """
 
 from __future__ import annotations
 
 import os
-import re
-import secrets
 import socket
-import struct
-import time
 import traceback
 from collections.abc import Callable, Sequence
-from multiprocessing.connection import Connection, answer_challenge, deliver_challenge
 from typing import Any
 
 import gymnasium as gym
@@ -33,24 +17,14 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_branching.common.restart import EnvTimeoutError
+from sb3_branching.common.ray_channels import ENV_ERROR, HANDSHAKE_TIMEOUT, OK, authenticated, describe
 
-__all__ = ["ENV_ERROR", "FAILED", "OK", "EnvHost", "RayChannel", "Rendezvous", "SocketChannel", "combine", "describe"]
+__all__ = ["COMMANDS", "EnvHost", "NotSentError", "ObservationShapeError", "combine", "shape_mismatch", "take"]
 
-OK, FAILED, ENV_ERROR = "ok", "failed", "env error"
 #: the commands a host serves
 COMMANDS = frozenset(
     {"describe", "reset", "step", "env_method", "get_attr", "has_attr", "set_attr", "env_is_wrapped", "get_images"}
 )
-#: seconds between checks that an actor we wait for is still alive
-_WATCH_INTERVAL = 1.0
-#: seconds a connecting peer gets for the authentication handshake
-_HANDSHAKE_TIMEOUT = 30.0
-
-
-def describe(exc: BaseException) -> str:
-    """``"Type: message"`` without the terminal colours of Ray's messages."""
-    return f"{type(exc).__name__}: " + re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
 
 
 def combine(items: Sequence[Any], space: spaces.Space, join: Callable[[list[Any]], np.ndarray]) -> Any:
@@ -60,6 +34,47 @@ def combine(items: Sequence[Any], space: spaces.Space, join: Callable[[list[Any]
     if isinstance(space, spaces.Tuple):
         return tuple(join([item[i] for item in items]) for i in range(len(space.spaces)))
     return join(list(items))
+
+
+class ObservationShapeError(ValueError):
+    """An env's observation (or an actor's batch of them) does not have the shape of the observation space."""
+
+
+class NotSentError(RuntimeError):
+    """
+    A command's result (an observation or ``info`` of an env) could not be pickled to the learner: an env error.
+
+    :param message: what could not be sent, naming the env
+    :param env: the VecEnv index of the env whose value does not pickle (``-1``: not found)
+    """
+
+    def __init__(self, message: str, env: int = -1):
+        super().__init__(message)
+        self.env = env
+
+
+def shape_mismatch(obs: Any, space: spaces.Space, batch: int | None = None) -> str | None:
+    """
+    ``"shape (6,), expected (5,)"`` where ``obs`` (a batch of ``batch`` observations when given) does not have the
+    shape of ``space`` (per key of a ``Dict``, per part of a ``Tuple``), else ``None``. Shapes only: O(1) per key.
+    """
+    if isinstance(space, spaces.Dict):
+        for key, sub in space.spaces.items():
+            found = shape_mismatch(obs[key], sub, batch)
+            if found is not None:
+                return f"{key!r}: {found}"
+        return None
+    if isinstance(space, spaces.Tuple):
+        for i, sub in enumerate(space.spaces):
+            found = shape_mismatch(obs[i], sub, batch)
+            if found is not None:
+                return f"part {i}: {found}"
+        return None
+    if space.shape is None:
+        return None
+    expected = space.shape if batch is None else (batch, *space.shape)
+    shape = np.shape(obs)
+    return None if shape == expected else f"shape {shape}, expected {expected}"
 
 
 def _find_monitor(env: gym.Env) -> Monitor | None:
@@ -81,27 +96,21 @@ def _complete_lines(path: str) -> str | None:
     return text[: text.rfind("\n") + 1]
 
 
-def _tune(sock: socket.socket) -> None:
-    """No Nagle delay (a step's reply is often two writes); a receive timeout for the handshake."""
-    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", int(_HANDSHAKE_TIMEOUT), 0))
+def _restore(path: str, text: str) -> None:
+    """Write ``text`` back to the log at ``path`` unless the file still starts with it."""
+    current = _complete_lines(path)
+    if current is None or not current.startswith(text):
+        with open(path, "w", newline="\n") as fh:
+            fh.write(text)
 
 
-def _authenticated(sock: socket.socket, authkey: bytes, server: bool) -> Connection:
-    """A ``Connection`` over ``sock`` once both sides proved they know ``authkey`` (nothing is unpickled before)."""
-    sock.settimeout(None)  # blocking: Connection reads the descriptor directly
-    _tune(sock)
-    conn = Connection(sock.detach())
-    if server:
-        deliver_challenge(conn, authkey)
-        answer_challenge(conn, authkey)
-    else:
-        answer_challenge(conn, authkey)
-        deliver_challenge(conn, authkey)
-    blocking = socket.socket(fileno=os.dup(conn.fileno()))
-    blocking.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 0, 0))  # no timeout from now on
-    blocking.close()
-    return conn
+def take(obs: Any, index: int, space: spaces.Space) -> Any:
+    """A copy of env ``index``'s observation in a batch."""
+    if isinstance(space, spaces.Dict):
+        return {key: np.array(obs[key][index]) for key in space.spaces}
+    if isinstance(space, spaces.Tuple):
+        return tuple(np.array(part[index]) for part in obs)
+    return np.array(obs[index])
 
 
 class EnvHost:
@@ -113,16 +122,25 @@ class EnvHost:
 
     :param env_fns: the env factories
     :param monitor_logs: per env, ``(path, t_start)`` of the ``Monitor`` file of the host replaced, or ``None``
+    :param first_index: the VecEnv index of its first env (for the messages)
     """
 
-    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], monitor_logs: Sequence[Any] | None = None):
+    def __init__(
+        self, env_fns: Sequence[Callable[[], gym.Env]], monitor_logs: Sequence[Any] | None = None, first_index: int = 0
+    ):
         from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
         logs = list(monitor_logs or [None] * len(env_fns))
+        self.first_index = first_index
         self.envs: list[gym.Env] = []
         for env_fn, log in zip(env_fns, logs, strict=True):
             kept = _complete_lines(log[0]) if log is not None else None
-            env = _patch_env(env_fn())
+            try:
+                env = _patch_env(env_fn())
+            except BaseException:
+                if kept:  # the factory may have opened (so truncated) the Monitor file before it failed
+                    _restore(log[0], kept)
+                raise
             monitor = _find_monitor(env)
             if kept and monitor is not None and monitor.results_writer is not None:
                 handle = monitor.results_writer.file_handler
@@ -134,6 +152,17 @@ class EnvHost:
                     monitor.t_start = log[1]
             self.envs.append(env)
         self.observation_space = self.envs[0].observation_space
+
+    def _checked(self, observations: list[Any], what: str) -> Any:
+        """The observations stacked, or :class:`ObservationShapeError` naming the first env whose shape is wrong."""
+        for i, obs in enumerate(observations):
+            found = shape_mismatch(obs, self.observation_space)
+            if found is not None:
+                raise ObservationShapeError(
+                    f"env {self.first_index + i}: {what} returned an observation of {found} by its observation_space "
+                    f"{self.observation_space}"
+                )
+        return combine(observations, self.observation_space, np.stack)
 
     def describe(self) -> dict[str, Any]:
         """The process, node, spaces and ``Monitor`` logs of this host."""
@@ -160,7 +189,7 @@ class EnvHost:
             obs, info = env.reset(seed=seed, **maybe_options)
             observations.append(obs)
             infos.append(info)
-        return combine(observations, self.observation_space, np.stack), infos
+        return self._checked(observations, "reset()"), infos
 
     def step(self, actions: Sequence[Any]) -> tuple[Any, np.ndarray, np.ndarray, list[dict], dict[int, dict]]:
         observations, rewards, dones, infos, reset_infos = [], [], [], [], {}
@@ -175,7 +204,7 @@ class EnvHost:
             rewards.append(reward)
             dones.append(done)
             infos.append(info)
-        obs_batch = combine(observations, self.observation_space, np.stack)
+        obs_batch = self._checked(observations, "step()")
         return obs_batch, np.array(rewards), np.array(dones, dtype=bool), infos, reset_infos
 
     def env_method(self, targets: Sequence[int], name: str, args: tuple, kwargs: dict[str, Any]) -> list[Any]:
@@ -205,12 +234,36 @@ class EnvHost:
         for env in self.envs:
             env.close()
 
+    def _not_sent(self, command: str, args: tuple, result: Any, exc: BaseException) -> NotSentError:
+        """The error for a ``command(*args)`` result that does not pickle, naming the first env whose part does not."""
+        import pickle
+
+        parts: list[Any] = []
+        targets: Sequence[int] = range(len(self.envs))
+        if command in ("reset", "step"):  # (observations, ...) and per-env infos
+            infos = result[1] if command == "reset" else result[3]
+            parts = [(take(result[0], i, self.observation_space), info) for i, info in enumerate(infos)]
+        elif isinstance(result, list) and args:  # one result per target env
+            parts, targets = list(result), args[0]
+        env = -1
+        for local, part in zip(targets, parts):
+            try:
+                pickle.dumps(part)
+            except Exception:
+                env = self.first_index + local
+                break
+        whose = f"env {env}'s" if env >= 0 else "the"
+        what = "observation or info" if command in ("reset", "step") else "result"
+        return NotSentError(
+            f"{whose} {command}() {what} could not be sent to the learner (it does not pickle): {describe(exc)}", env
+        )
+
     def serve(self, address: tuple[str, int], authkey: bytes, token: str) -> None:
         """
         Connect to the learner and run its commands until ``close`` (the :class:`SocketChannel` side): an env that
         raises sends the exception back (the actor stays up); a connection the learner dropped ends the loop.
         """
-        conn = _authenticated(socket.create_connection(address, timeout=_HANDSHAKE_TIMEOUT), authkey, server=False)
+        conn = authenticated(socket.create_connection(address, timeout=HANDSHAKE_TIMEOUT), authkey, server=False)
         try:
             conn.send(token)
             while True:
@@ -231,162 +284,11 @@ class EnvHost:
                         exc.add_note("in the RayVecEnv actor:\n" + "".join(traceback.format_exception(exc)))
                     reply = (ENV_ERROR, exc)
                 try:
-                    conn.send(reply)
-                except Exception:  # an exception or result that does not pickle
+                    conn.send(reply)  # pickled whole before anything is written: a failure leaves the stream intact
+                except Exception as exc:  # a result or an exception that does not pickle
                     if reply[0] == OK:
-                        raise
-                    conn.send((ENV_ERROR, RuntimeError("".join(traceback.format_exception(reply[1])))))
+                        conn.send((ENV_ERROR, self._not_sent(command, args, reply[1], exc)))
+                    else:
+                        conn.send((ENV_ERROR, RuntimeError("".join(traceback.format_exception(reply[1])))))
         finally:
             conn.close()
-
-
-# --- the learner's side -------------------------------------------------------------------------------------------
-def _timed_out(what: str, limit: float | None) -> EnvTimeoutError:
-    return EnvTimeoutError(f"{what} did not return within {limit} s" if limit is not None else f"{what} did not return")
-
-
-def _ray_outcome(ref: Any, timeout: float | None, what: str, limit: float | None = None) -> tuple[str, Any]:
-    """The outcome of a Ray call, waiting at most ``timeout`` seconds (``limit``: the timeout named on expiry)."""
-    import ray
-    from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
-
-    try:
-        return OK, ray.get(ref, timeout=timeout)
-    except GetTimeoutError:
-        return FAILED, _timed_out(what, limit)
-    except RayActorError as exc:
-        return FAILED, exc
-    except RayTaskError as exc:
-        return ENV_ERROR, exc.as_instanceof_cause()
-
-
-def _remaining(deadline: float | None) -> float | None:
-    return None if deadline is None else max(0.0, deadline - time.monotonic())
-
-
-class RayChannel:
-    """
-    Commands as Ray actor calls.
-
-    :param handle: the actor
-    """
-
-    def __init__(self, handle: Any):
-        self.handle = handle
-        self._ref: Any = None
-        self._what = ""
-
-    def call(self, command: str, *args: Any) -> None:
-        self._what = command
-        self._ref = getattr(self.handle, command).remote(*args)
-
-    def result(self, deadline: float | None, limit: float | None = None) -> tuple[str, Any]:
-        """The outcome of the last call, waiting until ``deadline`` (``limit``: the timeout it stands for)."""
-        return _ray_outcome(self._ref, _remaining(deadline), self._what, limit)
-
-    def shutdown(self) -> None:
-        """Nothing to release (the actor is killed by its owner)."""
-
-
-class SocketChannel:
-    """
-    Commands over the TCP connection an actor opened back to the learner (:meth:`EnvHost.serve`).
-
-    :param conn: the authenticated connection
-    :param serve_ref: the actor's ``serve`` call (it fails when the actor dies, even where the connection hangs)
-    """
-
-    def __init__(self, conn: Connection, serve_ref: Any):
-        self.conn = conn
-        self.serve_ref = serve_ref
-        self._broken: BaseException | None = None
-        self._what = ""
-
-    def _actor_error(self, fallback: BaseException) -> BaseException:
-        """Ray's account of the actor's end (``ActorDiedError``...) when it has one within a moment, else ``fallback``."""
-        outcome = _ray_outcome(self.serve_ref, _WATCH_INTERVAL, "serve")
-        return outcome[1] if outcome[0] != OK else fallback
-
-    def call(self, command: str, *args: Any) -> None:
-        self._what = command
-        try:
-            self.conn.send((command, args))
-        except (OSError, EOFError) as exc:
-            self._broken = self._actor_error(ConnectionError(f"the connection to the actor broke: {exc!r}"))
-
-    def result(self, deadline: float | None, limit: float | None = None) -> tuple[str, Any]:
-        """The outcome of the last call, waiting until ``deadline`` (``limit``: the timeout it stands for)."""
-        import ray
-
-        if self._broken is not None:
-            cause, self._broken = self._broken, None
-            return FAILED, cause
-        while True:
-            remaining = _remaining(deadline)
-            wait = _WATCH_INTERVAL if remaining is None else min(remaining, _WATCH_INTERVAL)
-            try:
-                if self.conn.poll(wait):
-                    status, value = self.conn.recv()
-                    return status, value
-            except (EOFError, OSError) as exc:
-                return FAILED, self._actor_error(ConnectionError(f"the actor closed its connection: {exc!r}"))
-            ready, _ = ray.wait([self.serve_ref], timeout=0)
-            if ready:  # the actor is gone (its node lost) while the connection looks open
-                return FAILED, self._actor_error(ConnectionError("the actor ended"))
-            if remaining is not None and remaining <= wait:
-                return FAILED, _timed_out(self._what, limit)
-
-    def shutdown(self) -> None:
-        """Close the connection."""
-        self.conn.close()
-
-
-class Rendezvous:
-    """
-    Where the actors of a :class:`SocketChannel` connect: a TCP server on this node's Ray address, an authentication
-    key, and the connections that arrived, by the token each actor sends first.
-
-    :param host: the address to listen on (this node's Ray IP)
-    """
-
-    def __init__(self, host: str):
-        self.server = socket.create_server((host, 0))
-        self.server.settimeout(_WATCH_INTERVAL)
-        self.address: tuple[str, int] = (host, self.server.getsockname()[1])
-        self.authkey = secrets.token_bytes(32)
-        self._arrived: dict[str, Connection] = {}
-
-    @staticmethod
-    def token() -> str:
-        return secrets.token_hex(8)
-
-    def connection(self, token: str, serve_ref: Any, deadline: float | None, limit: float | None) -> tuple[str, Any]:
-        """Wait for the actor that was given ``token``: ``("ok", SocketChannel)`` or ``("failed", cause)``."""
-        import ray
-
-        while token not in self._arrived:
-            ready, _ = ray.wait([serve_ref], timeout=0)
-            if ready:  # it ended before connecting: its envs failed to build, or it died
-                outcome = _ray_outcome(serve_ref, 0, "start")
-                return FAILED, outcome[1] if outcome[0] != OK else ConnectionError("the actor never connected")
-            if deadline is not None and time.monotonic() > deadline:
-                return FAILED, _timed_out("start", limit)
-            try:
-                sock, _ = self.server.accept()
-            except TimeoutError:
-                continue
-            conn: Connection | None = None
-            try:
-                conn = _authenticated(sock, self.authkey, server=True)
-                arrived = conn.recv()
-            except Exception:  # not one of ours, or it gave up: drop it
-                (sock if conn is None else conn).close()
-                continue
-            self._arrived[str(arrived)] = conn
-        return OK, SocketChannel(self._arrived.pop(token), serve_ref)
-
-    def close(self) -> None:
-        self.server.close()
-        for conn in self._arrived.values():
-            conn.close()
-        self._arrived.clear()

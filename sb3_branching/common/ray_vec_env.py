@@ -26,20 +26,16 @@ from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_branching.common.ray_actor import ENV_ERROR, FAILED, OK, EnvHost, RayChannel, Rendezvous, combine, describe
+from sb3_branching.common.ray_actor import EnvHost, NotSentError, ObservationShapeError, combine, shape_mismatch, take
+from sb3_branching.common.ray_channels import ENV_ERROR, FAILED, OK, LostChannel, RayChannel, Rendezvous, describe
+from sb3_branching.common.ray_runtime import TRANSPORTS, RayRuntime, check_arguments, require_ray
 from sb3_branching.common.restart import EnvRestartError
 
 __all__ = ["TRANSPORTS", "ActorInfo", "ActorRestartError", "RayVecEnv", "check_arguments"]
 
 _logger = logging.getLogger(__name__)
-
-#: how the learner talks to the actors: a TCP connection each actor opens back to it, or Ray actor calls
-TRANSPORTS = ("socket", "ray")
-#: Ray actor options that :class:`RayVecEnv` manages itself (it replaces failed actors with fresh ones)
-_RESERVED_OPTIONS = ("max_restarts", "max_task_retries")
 
 
 class ActorRestartError(EnvRestartError):
@@ -54,51 +50,6 @@ class ActorInfo(NamedTuple):
     pid: int  #: its process id on ``node_ip``
     node_ip: str  #: the address of the Ray node it runs on
     restarts: int  #: how many times it was replaced
-
-
-def check_arguments(
-    envs_per_actor: int = 1,
-    actor_options: dict[str, Any] | None = None,
-    max_restarts: int = 3,
-    step_timeout: float | None = None,
-    reset_timeout: float | None = None,
-    close_timeout: float = 10.0,
-    transport: str = "socket",
-) -> None:
-    """
-    Check :class:`RayVecEnv`'s arguments (the CLI calls it before anything is created).
-
-    :raises ValueError: naming the argument and the value
-    """
-    if transport not in TRANSPORTS:
-        raise ValueError(f"transport must be one of {list(TRANSPORTS)}, got {transport!r}")
-    if isinstance(envs_per_actor, bool) or not isinstance(envs_per_actor, (int, np.integer)) or envs_per_actor < 1:
-        raise ValueError(f"envs_per_actor must be an integer >= 1, got {envs_per_actor!r}")
-    if isinstance(max_restarts, bool) or not isinstance(max_restarts, (int, np.integer)) or max_restarts < 0:
-        raise ValueError(f"max_restarts must be an integer >= 0, got {max_restarts!r}")
-    for name, value in (("step_timeout", step_timeout), ("reset_timeout", reset_timeout)):
-        if value is not None and not (isinstance(value, (int, float)) and value > 0):
-            raise ValueError(f"{name} must be a positive number of seconds or None, got {value!r}")
-    if not (isinstance(close_timeout, (int, float)) and close_timeout >= 0):
-        raise ValueError(f"close_timeout must be >= 0 seconds, got {close_timeout!r}")
-    if actor_options is not None:
-        if not isinstance(actor_options, dict):
-            raise ValueError(f"actor_options must be a dict of Ray actor options, got {actor_options!r}")
-        reserved = sorted(set(actor_options) & set(_RESERVED_OPTIONS))
-        if reserved:
-            raise ValueError(
-                f"actor_options {reserved}: RayVecEnv replaces failed actors itself; use its max_restarts argument"
-            )
-
-
-# --- observations ---------------------------------------------------------------------------------------------
-def _take(obs: Any, index: int, space: spaces.Space) -> Any:
-    """A copy of env ``index``'s observation in a batch."""
-    if isinstance(space, spaces.Dict):
-        return {key: np.array(obs[key][index]) for key in space.spaces}
-    if isinstance(space, spaces.Tuple):
-        return tuple(np.array(part[index]) for part in obs)
-    return np.array(obs[index])
 
 
 def _writable(value: Any) -> Any:
@@ -134,33 +85,6 @@ class _Actor:
         return f"RayVecEnv actor {self.index} (envs {self.envs.start}-{self.envs.stop - 1}{where})"
 
 
-class _Runtime:
-    """The Ray connection RayVecEnvs opened themselves: shut down when the last of them closes."""
-
-    owned = False
-    users = 0
-
-    @classmethod
-    def acquire(cls, address: str | None) -> bool:
-        import ray
-
-        if not ray.is_initialized():
-            ray.init(address=address)
-            cls.owned, cls.users = True, 0
-        if cls.owned:
-            cls.users += 1
-        return cls.owned
-
-    @classmethod
-    def release(cls) -> None:
-        import ray
-
-        cls.users -= 1
-        if cls.users <= 0 and cls.owned:
-            cls.owned, cls.users = False, 0
-            ray.shutdown()
-
-
 class RayVecEnv(VecEnv):
     """
     An SB3 ``VecEnv`` whose envs run in Ray actors (on this machine or on a Ray cluster); the learner stays where it
@@ -172,38 +96,45 @@ class RayVecEnv(VecEnv):
     The env factories are pickled to the actors (cloudpickle), so they and the modules they import must be available
     on every node. Semantics are those of ``SubprocVecEnv``; the returned arrays are writable copies.
 
-    Faults (the contract of :class:`~sb3_branching.common.restart.RestartOnCrash`): an actor whose process dies
-    (killed, crashed, its node lost) or that does not answer a ``step`` within ``step_timeout`` seconds (a ``reset``
-    within ``reset_timeout``) is killed and replaced by a fresh one, with new envs from the same factories. Each of
-    its envs ends its episode at that step as truncated: ``done=True``, reward 0, ``info["env_restarted"] = True``
-    (with ``info["env_error"]``, ``info["restart_count"]`` and, as ``terminal_observation``, the last observation
-    returned for it), and the observation returned is the first of a new episode, so no transition crosses the
-    restart. The other actors' results of that step are kept. A ``reset()`` that fails is retried on the new actor
-    with the same seeds and options (its ``reset_infos`` then have ``env_restarted``). After ``max_restarts``
-    failures of the same actor in a row (a failed start of its replacement counts) :class:`ActorRestartError` names
-    the actor and the last cause. An exception raised by an env itself is not a fault: it propagates (wrap the env
-    in ``RestartOnCrash`` inside the factory for that). A replaced env loses what ``set_attr``/``env_method``
-    changed. SB3 ``Monitor`` files of replaced envs keep their episodes (appended to, not truncated) where the
-    replacement sees the same file (the same node, or a shared filesystem).
+    Faults (the contract of :class:`~sb3_branching.common.restart.RestartOnCrash`; details in the guide,
+    ``docs/guide/vec_envs.md``): an actor whose process dies or that does not answer within ``step_timeout`` /
+    ``reset_timeout`` / ``start_timeout`` is killed and replaced by a fresh one, with new envs from the same
+    factories, reset with seeds that follow from the last :meth:`seed` (``seed + i + 1000 * k`` for env ``i`` after
+    its actor's ``k``-th restart). Each of its envs ends its episode at that step as truncated: ``done=True``, reward
+    0, ``info["env_restarted"] = True`` (with ``info["env_error"]``, ``info["restart_count"]`` and the last
+    observation returned for it as ``terminal_observation``); no transition crosses the restart. A failed ``reset()``
+    is retried on the new actor with the same seeds and options, a failed first start like a restart. After
+    ``max_restarts`` failures of one actor in a row :class:`ActorRestartError` names it and the last cause. An actor
+    that does not answer ``env_method`` and the other attribute calls within ``call_timeout`` is killed (replaced at
+    the next step or reset) and the call raises. An env's own exception propagates (wrap the env in
+    ``RestartOnCrash`` inside the factory to restart on it), and so do an observation whose shape is not the
+    observation space's and a result that does not pickle, naming the env. ``Monitor`` files of replaced envs keep
+    their rows where the replacement sees the same file (the same node, or a shared filesystem).
 
     :param env_fns: env factories, one per env
     :param envs_per_actor: envs hosted (and stepped in sequence) by each actor
     :param actor_options: Ray actor options (``num_cpus``, ``num_gpus``, ``memory``, ``resources``, ``runtime_env``,
         ``scheduling_strategy``, ...), e.g. ``{"num_cpus": 1, "memory": 4 * 2**30, "resources": {"minerl": 1}}``
         to place one MineRL JVM per node started with ``ray start --resources='{"minerl": 1}'``. Ray's default
-        (no option) lets any number of actors share a node's CPUs.
+        (no option) lets any number of actors share a node's CPUs. Checked with Ray's own rules at once.
     :param address: the Ray cluster to join when Ray is not initialised in this process yet: ``None`` joins
         ``RAY_ADDRESS`` or the cluster last started with ``ray start`` on this machine, else starts a local one;
         ``"auto"`` requires a running cluster; ``"host:port"`` a given one. A connection this class opened is
         shut down when the last ``RayVecEnv`` using it closes.
     :param max_restarts: failures in a row of one actor that are survived (0: the first one raises)
     :param step_timeout: seconds a ``step`` may take before the actor counts as hung (``None``: no limit)
-    :param reset_timeout: the same for starting an actor (its envs' construction) and ``reset``
+    :param reset_timeout: the same for ``reset``
     :param close_timeout: seconds ``close()`` waits for the actors to close their envs before killing them
     :param transport: ``"socket"``: each actor opens a TCP connection back to the learner (on this node's Ray IP, an
         ephemeral port, authenticated with a random key) and commands go over it, about as fast as a
         ``SubprocVecEnv`` pipe; ``"ray"``: every command is a Ray actor call (about a millisecond more per actor and
         step), for setups where the actors cannot reach the learner (Ray Client, firewalls)
+    :param start_timeout: seconds an actor's start may take (Ray's worker start-up, then its envs' construction)
+        before it counts as failed (``None``: no limit)
+    :param call_timeout: seconds ``env_method``, ``get_attr``, ``set_attr``, ``env_is_wrapped``, ``has_attr`` and
+        ``get_images`` wait for an actor (``None``: no limit)
+    :param connect_timeout: seconds a Ray cluster at ``address`` gets to answer before ``ConnectionError`` names the
+        address (``None``: ``ray.init``'s own retries, many minutes)
     """
 
     def __init__(
@@ -217,20 +148,34 @@ class RayVecEnv(VecEnv):
         reset_timeout: float | None = None,
         close_timeout: float = 10.0,
         transport: str = "socket",
+        start_timeout: float | None = 300.0,
+        call_timeout: float | None = 60.0,
+        connect_timeout: float | None = 60.0,
     ):
-        check_arguments(envs_per_actor, actor_options, max_restarts, step_timeout, reset_timeout, close_timeout, transport)
         if len(env_fns) == 0:
             raise ValueError("RayVecEnv needs at least one env factory")
-        try:
-            import ray
-        except ImportError as exc:
-            raise ImportError("RayVecEnv needs Ray: pip install 'sb3-branching[ray]' (ray==2.60.*)") from exc
+        require_ray()
+        import ray
 
+        check_arguments(
+            envs_per_actor,
+            actor_options,
+            max_restarts,
+            step_timeout,
+            reset_timeout,
+            close_timeout,
+            transport,
+            start_timeout,
+            call_timeout,
+            connect_timeout,
+        )
         self.envs_per_actor = int(envs_per_actor)
         self.actor_options = dict(actor_options or {})
         self.max_restarts = int(max_restarts)
         self.step_timeout = step_timeout
         self.reset_timeout = reset_timeout
+        self.start_timeout = start_timeout
+        self.call_timeout = call_timeout
         self.close_timeout = float(close_timeout)
         self.transport = transport
         self.closed = False
@@ -244,7 +189,8 @@ class RayVecEnv(VecEnv):
         self._actor_class = ray.remote(EnvHost).options(max_restarts=0, max_task_retries=0, **self.actor_options)
         self._deadline: float | None = None
         self._last_obs: Any = None
-        self._owns_runtime = _Runtime.acquire(address)
+        self._base_seed: int | None = None
+        self._owns_runtime = RayRuntime.acquire(address, connect_timeout)
         self._rendezvous = Rendezvous(ray.util.get_node_ip_address()) if transport == "socket" else None
         try:
             descriptions = self._start_all()
@@ -265,23 +211,23 @@ class RayVecEnv(VecEnv):
     def _spawn(self, actor: _Actor) -> None:
         """Create the actor (its envs are built in its process) and, for sockets, let it connect back."""
         fns = self._env_fns[actor.envs.start : actor.envs.stop]
-        actor.handle = self._actor_class.remote(fns, actor.monitor_logs or None)
+        actor.handle = self._actor_class.remote(fns, actor.monitor_logs or None, actor.envs.start)
         actor.channel = None
         if self._rendezvous is not None:
             actor.token = self._rendezvous.token()
             actor.serve_ref = actor.handle.serve.remote(self._rendezvous.address, self._rendezvous.authkey, actor.token)
 
     def _connect(self, actor: _Actor, deadline: float | None) -> tuple[str, Any]:
-        """Wait for a spawned actor and ask for its description."""
+        """Wait (until ``deadline``) for a spawned actor and ask for its description."""
         if self._rendezvous is None:
             actor.channel = RayChannel(actor.handle)
         else:
-            kind, value = self._rendezvous.connection(actor.token, actor.serve_ref, deadline, self.reset_timeout)
+            kind, value = self._rendezvous.connection(actor.token, actor.serve_ref, deadline, self.start_timeout)
             if kind != OK:
                 return kind, value
             actor.channel = value
         actor.channel.call("describe")
-        kind, value = actor.channel.result(deadline, self.reset_timeout)
+        kind, value = actor.channel.result(deadline, self.start_timeout)
         if kind == OK:
             actor.pid, actor.node_ip, actor.monitor_logs = value["pid"], value["node_ip"], value["monitor_logs"]
         return kind, value
@@ -289,13 +235,11 @@ class RayVecEnv(VecEnv):
     def _start_all(self) -> list[dict[str, Any]]:
         for actor in self._actors:
             self._spawn(actor)
-        deadline = self._deadline_in(self.reset_timeout)
+        deadline = self._deadline_in(self.start_timeout)  # the actors start together
         descriptions = []
         for actor in self._actors:
             kind, value = self._connect(actor, deadline)
-            if kind != OK:
-                raise RuntimeError(f"{actor.name()} could not be started: {describe(value)}") from value
-            descriptions.append(value)
+            descriptions.append(value if kind == OK else self._replace(actor, value, "start"))
         return descriptions
 
     def _kill(self, actor: _Actor) -> None:
@@ -320,7 +264,7 @@ class RayVecEnv(VecEnv):
             self._rendezvous.close()
         if self._owns_runtime:
             self._owns_runtime = False
-            _Runtime.release()
+            RayRuntime.release()
 
     @staticmethod
     def _deadline_in(timeout: float | None) -> float | None:
@@ -333,36 +277,79 @@ class RayVecEnv(VecEnv):
         deadline = self._deadline_in(timeout)
         return [actor.channel.result(deadline, timeout) for actor in self._actors]
 
-    def _restart(self, actor: _Actor, cause: BaseException, where: str, seeds: list, options: list) -> tuple[Any, list]:
-        """Replace a failed actor and reset its new envs, or raise :class:`ActorRestartError`."""
+    def _count_failure(self, actor: _Actor, cause: BaseException, where: str) -> None:
+        """Kill a failed actor and count the failure, or raise :class:`ActorRestartError` past ``max_restarts``."""
+        self._kill(actor)  # dead, hung or its replacement failed: its process goes
+        actor.failures += 1
+        if actor.failures > self.max_restarts:
+            tries = f"{actor.failures} times in a row (max_restarts={self.max_restarts})"
+            if actor.pid < 0:  # never up
+                message = f"{actor.name()} could not be started ({tries}): {describe(cause)}"
+            else:
+                message = f"{actor.name()} failed {tries}; last cause, in {where}: {describe(cause)}"
+            raise ActorRestartError(message) from cause
+        actor.restarts += 1
+        _logger.warning(
+            "%s failed in %s (%s); replacing it (%d/%d in a row)",
+            actor.name(),
+            where,
+            describe(cause).splitlines()[0],
+            actor.failures,
+            self.max_restarts,
+        )
+
+    def _replace(self, actor: _Actor, cause: BaseException, where: str) -> dict[str, Any]:
+        """Replace a failed actor until a replacement is up (or raise :class:`ActorRestartError`); its description."""
         while True:
-            self._kill(actor)  # dead, hung or its replacement failed: its process goes
-            actor.failures += 1
-            if actor.failures > self.max_restarts:
-                raise ActorRestartError(
-                    f"{actor.name()} failed {actor.failures} times in a row (max_restarts={self.max_restarts}); "
-                    f"last cause, in {where}: {describe(cause)}"
-                ) from cause
-            actor.restarts += 1
-            _logger.warning(
-                "%s failed in %s (%s); replacing it (%d/%d in a row)",
-                actor.name(),
-                where,
-                describe(cause).splitlines()[0],
-                actor.failures,
-                self.max_restarts,
-            )
+            self._count_failure(actor, cause, where)
             self._spawn(actor)
-            deadline = self._deadline_in(self.reset_timeout)
-            kind, value = self._connect(actor, deadline)
+            kind, value = self._connect(actor, self._deadline_in(self.start_timeout))
             if kind == OK:
-                actor.channel.call("reset", seeds, options)
-                kind, value = actor.channel.result(deadline, self.reset_timeout)
-                if kind == OK:
-                    return value
-            cause, where = value, "the replacement's start or reset"
+                return value
+            cause, where = value, "the replacement's start"
+
+    def _restart(
+        self, actor: _Actor, cause: BaseException, where: str, seeds: Callable[[_Actor], list], options: list
+    ) -> tuple[Any, list]:
+        """Replace a failed actor and reset its new envs (``seeds(actor)`` once it is up), or raise
+        :class:`ActorRestartError`."""
+        while True:
+            self._replace(actor, cause, where)
+            actor.channel.call("reset", seeds(actor), options)
+            kind, value = actor.channel.result(self._deadline_in(self.reset_timeout), self.reset_timeout)
+            if kind == OK:
+                return value
+            cause, where = value, "the replacement's reset"
+
+    def _restart_seeds(self, actor: _Actor) -> list[int | None]:
+        """The seeds of a replaced actor's envs: ``seed + i + 1000 * restarts`` (``None`` where never seeded)."""
+        if self._base_seed is None:
+            return [None] * len(actor.envs)
+        return [self._base_seed + i + 1000 * actor.restarts for i in actor.envs]
+
+    def _env_error(self, actor: _Actor, exc: BaseException) -> BaseException:
+        """An env's error, with the actor named where it is one of this module's (shape, a result not sent)."""
+        if isinstance(exc, (NotSentError, ObservationShapeError)):
+            exc.args = (f"{actor.name()}: {exc}",)
+        return exc
+
+    def _joined(self, parts: list[tuple[_Actor, Any]]) -> Any:
+        """The actors' observation batches concatenated, each checked against the observation space (shapes)."""
+        for actor, obs in parts:
+            found = shape_mismatch(obs, self.observation_space, len(actor.envs))
+            if found is not None:
+                raise ObservationShapeError(
+                    f"{actor.name()} returned observations of {found} by the observation_space "
+                    f"{self.observation_space} (the first actor's)"
+                )
+        return combine([obs for _, obs in parts], self.observation_space, np.concatenate)
 
     # --- VecEnv API -----------------------------------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        seeds = super().seed(seed)
+        self._base_seed = seeds[0]
+        return seeds
+
     def reset(self) -> VecEnvObs:
         seeds, options = list(self._seeds), list(self._options)
 
@@ -374,19 +361,19 @@ class RayVecEnv(VecEnv):
         for actor, (kind, value) in zip(self._actors, outcomes, strict=True):
             restarted = kind == FAILED
             if restarted:
-                value = self._restart(actor, value, "reset", *mine(actor))
+                value = self._restart(actor, value, "reset", lambda a: mine(a)[0], mine(actor)[1])
             elif kind == ENV_ERROR:
-                error = error or value
+                error = error or self._env_error(actor, value)
                 continue
             obs, infos = value
             for i, info in zip(actor.envs, infos, strict=True):
                 self.reset_infos[i] = {**info, "env_restarted": True} if restarted else info
-            parts.append(obs)
+            parts.append((actor, obs))
         if error is not None:
             raise error
         self._reset_seeds()
         self._reset_options()
-        self._last_obs = combine(parts, self.observation_space, np.concatenate)
+        self._last_obs = self._joined(parts)
         return self._last_obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -402,7 +389,7 @@ class RayVecEnv(VecEnv):
         infos: list[dict[str, Any]] = []
         for actor, (kind, value) in zip(self._actors, outcomes, strict=True):
             if kind == ENV_ERROR:
-                error = error or value
+                error = error or self._env_error(actor, value)
                 continue
             if kind == FAILED:
                 value = self._restarted_step(actor, value)
@@ -411,26 +398,26 @@ class RayVecEnv(VecEnv):
             obs, actor_rewards, actor_dones, actor_infos, reset_infos = value
             for local, info in reset_infos.items():
                 self.reset_infos[actor.envs.start + local] = info
-            obs_parts.append(obs)
+            obs_parts.append((actor, obs))
             rewards.append(actor_rewards)
             dones.append(actor_dones)
             infos.extend(_writable(info) for info in actor_infos)
         if error is not None:
             raise error
-        self._last_obs = combine(obs_parts, self.observation_space, np.concatenate)
+        self._last_obs = self._joined(obs_parts)
         return self._last_obs, np.concatenate(rewards), np.concatenate(dones), infos
 
     def _restarted_step(self, actor: _Actor, cause: BaseException) -> tuple[Any, np.ndarray, np.ndarray, list, dict]:
         """The step result of a replaced actor's envs: each ends its episode as truncated, a new one starts."""
         n = len(actor.envs)
-        obs, reset_infos = self._restart(actor, cause, "step", [None] * n, [{}] * n)
+        obs, reset_infos = self._restart(actor, cause, "step", self._restart_seeds, [{}] * n)
         infos = [
             {
                 "env_restarted": True,
                 "env_error": describe(cause),
                 "restart_count": actor.restarts,
                 "TimeLimit.truncated": True,
-                "terminal_observation": _take(self._last_obs, i, self.observation_space),
+                "terminal_observation": take(self._last_obs, i, self.observation_space),
             }
             for i in actor.envs
         ]
@@ -455,7 +442,8 @@ class RayVecEnv(VecEnv):
         self._release()
 
     def _call(self, method: str, indices: VecEnvIndices, *args: Any) -> list[Any]:
-        """``EnvHost.<method>(targets, *args)`` on the actors of ``indices``, results in the order of ``indices``."""
+        """``EnvHost.<method>(targets, *args)`` on the actors of ``indices``, results in the order of ``indices``,
+        waiting at most ``call_timeout`` seconds."""
         targets = [int(i) for i in self._get_indices(indices)]
         for i in targets:
             if not -self.num_envs <= i < self.num_envs:
@@ -466,18 +454,26 @@ class RayVecEnv(VecEnv):
             per_actor.setdefault(i // self.envs_per_actor, []).append((position, i % self.envs_per_actor))
         for k, pairs in per_actor.items():
             self._actors[k].channel.call(method, [local for _, local in pairs], *args)
-        outcomes = {k: self._actors[k].channel.result(None) for k in per_actor}  # every reply read: no stale one
+        deadline = self._deadline_in(self.call_timeout)
+        # every reply is read (no stale one): an actor that does not answer in time is killed
+        outcomes = {k: self._actors[k].channel.result(deadline, self.call_timeout) for k in per_actor}
         out: list[Any] = [None] * len(targets)
+        error: BaseException | None = None
         for k, pairs in per_actor.items():
-            kind, value = outcomes[k]
-            if kind == ENV_ERROR:
-                raise value
+            actor, (kind, value) = self._actors[k], outcomes[k]
             if kind == FAILED:
-                raise RuntimeError(
-                    f"{self._actors[k].name()} is gone ({describe(value)}); it is replaced at the next step or reset"
+                self._kill(actor)
+                actor.channel = LostChannel(value)
+                error = error or RuntimeError(
+                    f"{actor.name()} did not answer {method} ({describe(value)}); it is replaced at the next step or reset"
                 )
-            for (position, _), result in zip(pairs, value, strict=True):
-                out[position] = _writable(result)
+            elif kind == ENV_ERROR:
+                error = error or self._env_error(actor, value)
+            else:
+                for (position, _), result in zip(pairs, value, strict=True):
+                    out[position] = _writable(result)
+        if error is not None:
+            raise error
         return out
 
     def env_method(

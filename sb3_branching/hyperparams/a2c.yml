@@ -16,6 +16,8 @@ sb3_branching/HybridTarget-v0:
   ent_coef: 0.0
 
 sb3_branching/DoomNavigateDense-v0: &doom
+  # --vec-env ray: a Doom engine that hangs for a minute is replaced (its episode truncated) instead of blocking the run
+  ray_vec_env_kwargs: {step_timeout: 60}
   n_timesteps: 200000
   policy: sb3_branching.BranchingPolicy
   env_wrapper: sb3_branching.HybridActionWrapper

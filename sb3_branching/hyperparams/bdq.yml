@@ -33,6 +33,8 @@ sb3_branching/HybridTarget-v0:
 # The entries benchmarks/experiments.py runs (results: benchmarks/RESULTS.md): the thesis' BDQ values scaled to a
 # 50,000-transition buffer; demo variants: DQfD with its exploration epsilon 0.01 and a 1000-step pretraining.
 sb3_branching/DoomNavigateDense-v0: &doom
+  # --vec-env ray: a Doom engine that hangs for a minute is replaced (its episode truncated) instead of blocking the run
+  ray_vec_env_kwargs: {step_timeout: 60}
   n_timesteps: 200000
   policy: MultiInputPolicy
   env_wrapper: &doom-wrappers

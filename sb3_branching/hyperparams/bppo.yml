@@ -37,6 +37,8 @@ sb3_branching/HybridTarget-v0:
 # one shared clip and a lighter demo schedule (M = 1000, c = 8, m = 50): the runs of the 250k campaign before its
 # issue-30 rerun (git history of benchmarks/results/campaign-250k) and of benchmarks/results/RESULTS-16k.md.
 sb3_branching/DoomNavigateDense-v0: &doom-navigate
+  # --vec-env ray: a Doom engine that hangs for a minute is replaced (its episode truncated) instead of blocking the run
+  ray_vec_env_kwargs: {step_timeout: 60}
   n_timesteps: 250000
   policy: MultiInputPolicy
   env_wrapper: sb3_branching.HybridActionWrapper
