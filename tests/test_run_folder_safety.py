@@ -127,6 +127,16 @@ def test_resume_refuses_a_model_path_outside_the_run_folder(run_copy, tmp_path_f
     _write_state(run_dir, state)
     err = _resume_refused(capsys, monkeypatch, run_copy)
     assert "leads out of the run folder through a symbolic link" in err
+    checkpoint.unlink()
+    shutil.move(other.parent / checkpoint.name, checkpoint)
+    outside = other.parent / "precious.csv"  # a Monitor log that links to a file elsewhere: it would be cut back
+    outside.write_bytes((run_dir / "0.monitor.csv").read_bytes())
+    (run_dir / "0.monitor.csv").unlink()
+    (run_dir / "0.monitor.csv").symlink_to(outside)
+    before = outside.read_bytes()
+    err = _resume_refused(capsys, monkeypatch, run_copy)
+    assert "key 'monitor_bytes': '0.monitor.csv' leads out of the run folder through a symbolic link" in err
+    assert outside.read_bytes() == before
 
 
 def test_resume_refuses_a_model_of_other_steps_than_the_state(run_copy, capsys, monkeypatch) -> None:
@@ -207,6 +217,7 @@ def test_second_resume_is_refused_and_a_killed_holder_blocks_none(run_copy) -> N
     assert (run_dir / f"{ENV_NAME}.zip").exists() and not (run_dir / LOCK_FILE).exists()
 
 
+@pytest.mark.slow
 def test_resume_of_a_run_that_a_fresh_train_is_training_is_refused(tmp_path) -> None:
     """A fresh checkpointed train holds its folder from its learn() on: a resume of it (the run looks killed, it has
     a checkpoint) exits 2 naming the trainer's pid, and the training goes on."""

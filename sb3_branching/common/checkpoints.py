@@ -203,6 +203,13 @@ def check_checkpoint_files(folder: str, state: dict[str, Any]) -> str:
     zip_path = os.path.join(folder, state["zip"])
     if not os.path.isfile(zip_path):
         raise CheckpointError(f"the checkpoint's model {zip_path} is missing")
+    beside = os.path.dirname(zip_path)  # rl-zoo3 loads the replay buffer and VecNormalize statistics found there
+    for root, folders, files in os.walk(beside):  # (links to folders are not walked: checked themselves)
+        for name in folders + files:
+            try:
+                confined_path(folder, os.path.relpath(os.path.join(root, name), folder), f"{beside}: {name}")
+            except RunFileError as exc:
+                raise CheckpointError(str(exc)) from None
     steps = zip_num_timesteps(zip_path)
     if steps != state["num_timesteps"]:
         raise CheckpointError(
@@ -266,7 +273,10 @@ def check_monitor_logs(folder: str, sizes: dict[str, int]) -> None:
     :raises CheckpointError: for a listed log that is missing or shorter than its size
     """
     for name, size in sizes.items():
-        path = os.path.join(folder, name)
+        try:
+            path = confined_path(folder, name, f"{os.path.join(folder, STATE_FILE)}: key 'monitor_bytes'")
+        except RunFileError as exc:  # a log that is a link to a file elsewhere: it would be cut
+            raise CheckpointError(str(exc)) from None
         if not os.path.isfile(path):
             raise CheckpointError(f"{path}: Monitor log of the checkpoint is missing; the run cannot be resumed")
         if os.path.getsize(path) < size:
