@@ -97,7 +97,7 @@ def test_silent_peers_and_wrong_keys_at_the_rendezvous_do_not_delay_a_restart():
     try:
         venv.reset()
         address = venv._rendezvous.address
-        silent = [socket.create_connection(address) for _ in range(2)]  # connect, then say nothing
+        silent = [socket.create_connection(address) for _ in range(3)]  # connect, then say nothing
         intruder = Connection(socket.create_connection(address).detach())
         with pytest.raises(Exception):  # noqa: B017  (AuthenticationError or a closed connection)
             answer_challenge(intruder, b"not the key")
@@ -108,7 +108,8 @@ def test_silent_peers_and_wrong_keys_at_the_rendezvous_do_not_delay_a_restart():
         _, _, dones, infos = venv.step(_actions(venv))
         took = time.monotonic() - start
         assert infos[0]["env_restarted"] and dones[0] and venv.actors[0].restarts == 1
-        assert took < HANDSHAKE_TIMEOUT, took  # not serialised behind the silent peers (2 x 30 s before)
+        # not serialised behind the silent peers (3 x 30 s before, plus the restart itself: 10-25 s here)
+        assert took < 2 * HANDSHAKE_TIMEOUT, took
     finally:
         for sock in silent:
             sock.close()
