@@ -72,6 +72,11 @@ def _resume_refused(capsys, monkeypatch, root: Path) -> str:
 
 
 # --- 1. the YAML files run no code ----------------------------------------------------------------------------------
+def _as_finished(run_dir: Path) -> None:
+    """The checkpoint's model as the run's final model (what rl-zoo3 saves at the end), for enjoy's default load."""
+    shutil.copy(run_dir / _state(run_dir)["zip"], run_dir / f"{ENV_NAME}.zip")
+
+
 def _add_evil_entry(path: Path, marker: Path) -> None:
     text = path.read_text()
     assert text.startswith("!!python/object/apply:collections.OrderedDict\n")  # rl-zoo3's format
@@ -93,9 +98,9 @@ def test_enjoy_refuses_a_yaml_with_a_code_tag_without_running_it(crafted, run_co
     both are checked with the safe loader first."""
     marker = run_copy / "ran"
     _add_evil_entry(run_copy / RUN / ENV_NAME / crafted, marker)
+    _as_finished(run_copy / RUN)
     monkeypatch.chdir(run_copy)
-    err = exit_message(capsys, ["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "--load-last-checkpoint",
-                                "--episodes", "1"])  # fmt: skip
+    err = exit_message(capsys, ["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "--episodes", "1"])
     assert f"{ENV_NAME}/{crafted}" in err and "!!python/object/apply:os.system" in err
     assert not marker.exists() and not (run_copy / RUN / "tests").exists()
 
@@ -105,8 +110,9 @@ def test_enjoy_refuses_a_normalize_string_that_is_code(run_copy, capsys, monkeyp
     marker = run_copy / "ran"
     config = run_copy / RUN / ENV_NAME / "config.yml"
     config.write_text(config.read_text() + f"  - - normalize\n    - __import__('os').system('touch {marker}')\n")
+    _as_finished(run_copy / RUN)
     monkeypatch.chdir(run_copy)
-    err = exit_message(capsys, ["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "--load-last-checkpoint"])
+    err = exit_message(capsys, ["enjoy", "--algo", "bppo", "--env", TOY, "-f", "logs", "--episodes", "1"])
     assert "config.yml: normalize" in err and "is not a literal" in err
     assert not marker.exists()
 
@@ -281,8 +287,7 @@ def test_a_kill_at_each_step_of_finishing_leaves_a_finished_run(run_copy, capsys
     """finish_run's removal (remove_checkpoints(state=True)), SIGKILLed after each of its steps in a real process:
     every kill point leaves a run that --resume reports as finished (rl-zoo3 saved the final model before)."""
     run_dir = run_copy / RUN
-    state = _state(run_dir)
-    shutil.copy(run_dir / state["zip"], run_dir / f"{ENV_NAME}.zip")  # the final model, saved before finish_run
+    _as_finished(run_dir)  # rl-zoo3 saved the final model before finish_run
     pristine = run_copy / "pristine"
     shutil.copytree(run_dir, pristine, symlinks=True)
     steps = len(list(run_dir.glob("checkpoint-*"))) + 1
