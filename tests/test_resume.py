@@ -247,6 +247,8 @@ def test_resume_with_a_monitor_log_gone_names_it(tmp_path, capsys) -> None:
     run_dir.mkdir()
     (run_dir / "checkpoint-64").mkdir()
     model_zip_stub(run_dir / "checkpoint-64" / "model.zip", 64)
+    (run_dir / "env").mkdir()
+    (run_dir / "env" / "args.yml").write_text(yaml.safe_dump({"algo": "bppo", "env": TOY}))  # read before any change
     state = {"zip": "checkpoint-64/model.zip", "num_timesteps": 64, "monitor_bytes": {"0.s0.monitor.csv": 10}}
     (run_dir / STATE_FILE).write_text(json.dumps({**state, "argv": ["--algo", "bppo", "--env", TOY], "every": 64}))
     err = exit_message(capsys, ["train", "--resume", str(run_dir)])
@@ -301,6 +303,8 @@ def _run_with_a_checkpoint(tmp_path):
     run_dir.mkdir()
     (run_dir / "checkpoint-64").mkdir()
     model_zip_stub(run_dir / "checkpoint-64" / "model.zip", 64)
+    (run_dir / "env").mkdir()
+    (run_dir / "env" / "args.yml").write_text(yaml.safe_dump({"algo": "bppo", "env": TOY}))  # read before any change
     _monitor_log(run_dir / "0.monitor.csv", ["1.0,8,0.5\n", "2.0,8,1.0\n"])
     return run_dir, (run_dir / "0.monitor.csv").read_bytes()
 
