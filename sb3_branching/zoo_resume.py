@@ -10,7 +10,8 @@ that finishes removes its checkpoints; one that is killed or interrupted (Ctrl-C
 and ``train`` exits with status 130) keeps its latest one.
 
 **Resume.** ``--resume RUN_DIR`` continues that run in its own folder, with the flags and hyperparameter entry of its
-start (read again from the same files):
+start (read again from the same files), once the folder is locked and its checkpoint checked
+(:mod:`sb3_branching.zoo_resume_checks`):
 
 * the Monitor logs are cut back to their size at the checkpoint (episodes finished after it are trained again, not
   logged twice) and kept as ``<rank>.s<k>.monitor.csv``; the resumed segment ``k + 1`` writes ``<rank>.monitor.csv``
@@ -44,10 +45,8 @@ on top of the console output. Its algorithm reaches rl-zoo3 as a subclass whose 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -56,11 +55,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_branching.common.checkpoints import (
     MONITOR_SUFFIX,
-    STATE_FILE,
     CheckpointError,
     TrainingCheckpoints,
-    check_checkpoint_files,
-    check_count,
     check_monitor_logs,
     cut_monitor_logs,
     cut_progress_log,
@@ -70,14 +66,14 @@ from sb3_branching.common.checkpoints import (
     write_checkpoint,
 )
 from sb3_branching.common.progress_log import PROGRESS_FILE, ProgressLog
-from sb3_branching.common.run_folder import (
-    RunFileError,
-    RunFolderBusyError,
-    load_zoo_yaml,
-    lock_run_folder,
-    unlock_run_folder,
-)
 from sb3_branching.zoo import CLIError
+from sb3_branching.zoo_resume_checks import (
+    VERSION_KEY,
+    claim_run_folder,
+    load_run_args,
+    package_version,
+    resume_state,
+)
 
 __all__ = [
     "SEED_STRIDE",
@@ -98,8 +94,6 @@ __all__ = [
 
 #: a resumed segment ``k`` is seeded with ``seed + SEED_STRIDE * k``
 SEED_STRIDE = 100_003
-#: the key of the package version that wrote a checkpoint state
-VERSION_KEY = "sb3_branching_version"
 #: the run files rl-zoo3 writes at every start, kept as they were written by the run's first start
 _START_FILES = ("config.yml", "args.yml", "command.txt")
 
@@ -147,40 +141,11 @@ class CheckpointPlan:
                 "argv": list(self.argv),
                 "segment": self.segment,
                 "every": self.every,
-                VERSION_KEY: _package_version(),
+                VERSION_KEY: package_version(),
             },
             verbose=self.verbose,
         )
         return self.checkpoints
-
-
-def _package_version() -> str:
-    import sb3_branching
-
-    return str(sb3_branching.__version__)
-
-
-def claim_run_folder(run_dir: str, flag: str) -> None:
-    """
-    Lock ``run_dir`` for this process (:func:`~sb3_branching.common.run_folder.lock_run_folder`: released when the
-    process ends) and check that it can be written, before anything in it is changed.
-
-    :param run_dir: the run folder
-    :param flag: the flag or command, for the messages
-    :raises CLIError: for a folder that is not there, is trained by another process (naming its pid) or cannot be
-        written (a read-only file system or folder); nothing is changed then
-    """
-    if not os.path.isdir(run_dir):
-        raise CLIError(f"{flag} {run_dir}: no such folder")
-    try:
-        lock_run_folder(run_dir)
-    except RunFolderBusyError as exc:
-        raise CLIError(f"{flag} {run_dir}: {exc}") from None
-    except OSError as exc:
-        raise CLIError(f"{flag} {run_dir}: the run folder cannot be written ({exc.strerror or exc})") from None
-    if not os.access(run_dir, os.W_OK | os.X_OK):
-        unlock_run_folder(run_dir)
-        raise CLIError(f"{flag} {run_dir}: the run folder cannot be written (no write permission)")
 
 
 def segment_seed(seed: int, segment: int) -> int:
@@ -326,71 +291,10 @@ def run_dir_of(log_folder: str, algo: str, env_id: str) -> tuple[str, str]:
 
 
 # --- resume ---------------------------------------------------------------------------------------------------------
-def _load_args(run_dir: str) -> tuple[argparse.Namespace, str]:
-    """The rl-zoo3 arguments of the run's start (``<run>/<env>/args.yml``) and the env folder's path."""
-    found = [
-        os.path.join(run_dir, d) for d in sorted(os.listdir(run_dir)) if os.path.isfile(os.path.join(run_dir, d, "args.yml"))
-    ]
-    if len(found) != 1:
-        raise CLIError(f"--resume {run_dir}: expected one <env>/args.yml of rl-zoo3 in the run folder, found {len(found)}")
-    try:
-        saved = load_zoo_yaml(os.path.join(found[0], "args.yml"))  # rl-zoo3's OrderedDict of the parsed flags
-    except RunFileError as exc:
-        raise CLIError(f"--resume {run_dir}: {exc}") from None
-    return argparse.Namespace(**saved), found[0]
-
-
 def _rotated_name(name: str, segment: int) -> str | None:
     """``<rank>.monitor.csv`` (rl-zoo3's name, the current segment's log) -> ``<rank>.s<segment>.monitor.csv``."""
     rank = name[: -len("." + MONITOR_SUFFIX)] if name.endswith("." + MONITOR_SUFFIX) else ""
     return f"{rank}.s{segment}.{MONITOR_SUFFIX}" if rank.isdigit() else None
-
-
-def resume_state(run_dir: str) -> dict[str, Any]:
-    """
-    :param run_dir: the run folder to resume
-    :return: its checkpoint state (nothing is changed)
-    :raises CLIError: for a folder that is not there, has no checkpoint (naming why: finished, or never checkpointed),
-        a state key that is missing or of the wrong type (naming the file and the key), a path in it that leads out of
-        the folder, or a model that is missing or was saved at other env steps than the state's
-    """
-    if not os.path.isdir(run_dir):
-        raise CLIError(f"--resume {run_dir}: no such folder")
-    try:
-        state = read_checkpoint(run_dir)
-    except CheckpointError as exc:
-        raise CLIError(f"--resume {run_dir}: {exc}") from None
-    if state is None:
-        finished = [f for f in os.listdir(run_dir) if f.endswith(".zip") and not f.startswith(("best_model", "rl_model"))]
-        why = (
-            f"it finished (final model {finished[0]}; checkpoints are removed at the end)"
-            if finished
-            else "it was started without --checkpoint-every, or stopped before its first checkpoint"
-        )
-        raise CLIError(f"--resume {run_dir}: no checkpoint ({STATE_FILE}) in the run folder: {why}")
-    path = os.path.join(run_dir, STATE_FILE)
-    argv, version = state.get("argv"), state.get(VERSION_KEY, "")
-    if not (isinstance(argv, list) and all(isinstance(arg, str) for arg in argv)):
-        got = f"got {argv!r}" if "argv" in state else "missing (not written by python -m sb3_branching train?)"
-        raise CLIError(f"--resume {run_dir}: {path}: key 'argv': expected the start's arguments (strings), {got}")
-    if not isinstance(version, str):
-        raise CLIError(f"--resume {run_dir}: {path}: key {VERSION_KEY!r}: expected a version string, got {version!r}")
-    try:
-        check_count(path, state, "every", least=1)
-        check_count(path, state, "segment", required=False)
-        check_checkpoint_files(run_dir, state)
-    except CheckpointError as exc:
-        raise CLIError(f"--resume {run_dir}: {exc}") from None
-    _load_args(run_dir)  # read (safely) before anything is changed
-    written, running = state.get(VERSION_KEY), _package_version()
-    if written is not None and written != running:
-        print(
-            f"warning: --resume {run_dir}: its checkpoint was written by sb3_branching {written}, this is sb3_branching "
-            f"{running}",
-            file=sys.stderr,
-            flush=True,
-        )
-    return state
 
 
 def prepare_resume(run_dir: str, state: dict[str, Any]) -> dict[str, Any]:
@@ -454,7 +358,7 @@ def resume_run(run_dir: str, state: dict[str, Any], conf: str | None, verbose: i
     from rl_zoo3.exp_manager import ExperimentManager
     from stable_baselines3.common.utils import set_random_seed
 
-    args, params_path = _load_args(run_dir)
+    args, params_path = load_run_args(run_dir)
     if getattr(args, "optimize_hyperparameters", False):
         raise CLIError(f"--resume {run_dir}: a hyperparameter optimisation (-optimize) cannot be resumed")
     seed = segment_seed(args.seed, state["segment"])
