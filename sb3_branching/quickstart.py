@@ -12,14 +12,14 @@ import os
 import time
 
 import gymnasium as gym
+import pandas as pd
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_branching  # noqa: F401  (registers the env ids)
 from sb3_branching import BPPO, HybridActionWrapper
-from sb3_branching.common.evaluation import rollout_episodes
+from sb3_branching.common.evaluation import evaluate_episodes, rollout_episodes
 
 DEFAULT_ENV = "sb3_branching/DoomNavigateDense-v0"
 
@@ -29,6 +29,13 @@ def make_env(env_id: str, monitor_file: str | None = None) -> gym.Env:
     return HybridActionWrapper(Monitor(gym.make(env_id), filename=monitor_file))
 
 
+def _summary(trained: pd.DataFrame, random: pd.DataFrame) -> tuple[str, str]:
+    """The success rates to print beside the two mean returns (empty where the env reports no ``info["is_success"]``)."""
+    if trained["is_success"].isna().all():
+        return "", ""
+    return (f" (success {100 * trained['is_success'].mean():.0f}%)", f" (success {100 * random['is_success'].mean():.0f}%)")
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id of a hybrid-action env")
@@ -36,13 +43,22 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--out", default="logs/", help="output folder (Monitor csv, model zip)")
     parser.add_argument("--n-envs", type=int, default=8, help="envs stepped together (batched inference)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
-    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (1: with another process busy on one of 2 cores, 2 threads ran 2x slower than 1)",
+    )
+    parser.add_argument("--eval-episodes", type=int, default=20, help="episodes of the trained agent and of random actions")
     args = parser.parse_args(argv)
-    if args.timesteps <= 0:
-        parser.error(f"--timesteps must be positive, got {args.timesteps}")
-    if args.n_envs <= 0:
-        parser.error(f"--n-envs must be positive, got {args.n_envs}")
+    for flag, value in (
+        ("--timesteps", args.timesteps),
+        ("--n-envs", args.n_envs),
+        ("--threads", args.threads),
+        ("--eval-episodes", args.eval_episodes),
+    ):
+        if value <= 0:
+            parser.error(f"{flag} must be positive, got {value}")
     th.set_num_threads(args.threads)
     run_dir = os.path.join(args.out, "bppo", args.env.split("/")[-1] + f"_{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
@@ -71,15 +87,15 @@ def main(argv: list[str] | None = None) -> str:
     model.save(path)
     elapsed = time.time() - start
     eval_env = make_env(args.env)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes)  # floats (return_episode_rewards=False)
-    assert isinstance(mean, float) and isinstance(std, float)
+    trained = evaluate_episodes(model, eval_env, n_episodes=args.eval_episodes, deterministic=True)
     eval_env.action_space.seed(args.seed)
-    random_returns = rollout_episodes(eval_env, lambda _: eval_env.action_space.sample(), args.eval_episodes, args.seed)["r"]
+    random = rollout_episodes(eval_env, lambda _: eval_env.action_space.sample(), args.eval_episodes, args.seed)
     eval_env.close()
-    random_mean = float(random_returns.mean())
+    trained_success, random_success = _summary(trained, random)
     print(
-        f"trained {args.timesteps} steps in {elapsed:.0f} s (saved {path}): return {mean:.2f} +- {std:.2f} vs "
-        f"{random_mean:.2f} for random actions: {mean - random_mean:+.2f} better than random ({args.eval_episodes} episodes)"
+        f"trained {args.timesteps} steps in {elapsed:.0f} s (saved {path}): return {trained['r'].mean():.2f} +- "
+        f"{trained['r'].std(ddof=0):.2f}{trained_success} vs {random['r'].mean():.2f}{random_success} for random "
+        f"actions: {trained['r'].mean() - random['r'].mean():+.2f} better than random ({args.eval_episodes} episodes each)"
     )
     return path
 

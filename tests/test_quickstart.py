@@ -23,9 +23,23 @@ def test_quickstart_trains_batched_saves_and_compares_with_random(tmp_path, caps
     assert found, line
     trained, random_mean, gain = (float(g) for g in found.groups())
     assert gain == pytest.approx(trained - random_mean, abs=0.011)
+    assert "success" not in line  # HybridTarget-v0 reports no info["is_success"]
+    assert line.endswith("(2 episodes each)")
 
 
-@pytest.mark.parametrize("flag", ["--timesteps", "--n-envs"])
+def test_quickstart_prints_success_rates_where_the_env_reports_them(tmp_path, capsys):
+    main(
+        ["--env", "sb3_branching/CatchPoint-v0", "--timesteps", "256", "--n-envs", "2", "--out", str(tmp_path)]
+        + ["--eval-episodes", "4"]
+    )
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    found = re.search(r"\(success (\d+)%\) vs -?[\d.]+ \(success (\d+)%\) for random actions", line)
+    assert found, line
+    # 4 episodes each: a rate is a multiple of 25%
+    assert all(int(rate) % 25 == 0 and 0 <= int(rate) <= 100 for rate in found.groups())
+
+
+@pytest.mark.parametrize("flag", ["--timesteps", "--n-envs", "--threads", "--eval-episodes"])
 def test_quickstart_rejects_non_positive_counts(flag, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([flag, "0", "--out", str(tmp_path)])
