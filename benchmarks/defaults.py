@@ -139,6 +139,7 @@ def _hyperparams(job: Job) -> tuple[dict[str, Any], dict[str, Any]]:
 
     _, entry = zoo.resolve_hyperparams(zoo.default_hyperparams_file(job.algo), job.entry)
     zoo_keys = {k: entry.pop(k) for k in list(entry) if k in zoo.ZOO_KEYS}
+    entry.pop(zoo.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments (--vec-env ray), not the model's
     given = entry.get("policy_kwargs", {})
     policy_kwargs = zoo.parse_literal(given) if isinstance(given, str) else dict(given)
     entry["policy_kwargs"] = {**policy_kwargs, **_policy_kwargs(job.policy_kwargs)}

@@ -104,6 +104,7 @@ def test_entry_builds_its_model(algo: str, key: str, tmp_path) -> None:
     _, entry = cli.resolve_hyperparams(HYPERPARAMS[algo], env_id, variant or None)
     if "buffer_size" in entry:
         entry["buffer_size"] = 1000  # the structure is what is tested, not the memory
+    entry.pop(zoo.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments: the CLI takes them out before rl-zoo3 sees the entry
     conf = tmp_path / "conf.yml"
     conf.write_text(yaml.safe_dump({env_id: entry}))
     manager = ExperimentManager(
