@@ -76,7 +76,8 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
     :param normalize_images: divide images by 255
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments
-    :param fixed_std: a fixed Gaussian std for every continuous branch (thesis: 1.0); ``None`` learns ``log_std``
+    :param fixed_std: a fixed Gaussian std for every continuous branch (thesis 4.2.1: 1 degree, which is 0.1 in the
+        normalised units of a camera turn of at most 10 degrees); ``None`` learns ``log_std``
     :param log_std_bounds: ``(low, high)`` bounds of a learned log std (smooth, see
         :func:`~sb3_branching.common.distributions.bounded_log_std`; the ``log_std`` parameter is then the unbounded
         pre-image, :meth:`branch_std` the std); ``None``: unbounded
