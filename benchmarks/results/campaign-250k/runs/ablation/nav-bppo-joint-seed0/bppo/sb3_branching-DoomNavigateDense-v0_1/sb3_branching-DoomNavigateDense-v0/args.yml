@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_3eakwanz.yml
+    - /tmp/sb3_branching_hyperparams_61xsw63u.yml
   - - device
     - auto
   - - env
