@@ -10,7 +10,7 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import KVWriter, Logger
-from toy_helpers import evaluated_return, make_toy, random_return
+from toy_helpers import evaluated_return, make_toy, random_return, record_random_toy_episodes
 
 from sb3_branching import BPPO, BranchingPolicy
 from sb3_branching.bppo.bc import BCTrainer, actor_parameters, branch_bc_loss
@@ -336,14 +336,7 @@ def test_interleaved_bc_checks():
 def random_toy_dataset(tmp_path) -> tuple[BPPO, MemoryWriter]:
     """Two random episodes of the dict-observation toy task (8 steps each) recorded under ``tmp_path`` as
     ``HybridTargetPixels-v0``, and a small BPPO on that env logging into memory."""
-    env = make_toy(obs_mode="dict", seed=0)
-    env.action_space.seed(0)
-
-    class Random:
-        def predict(self, obs, deterministic=True):
-            return env.action_space.sample(), None
-
-    record_demonstrations(env, Random(), 2, tmp_path, "HybridTargetPixels-v0", seed=0)
+    env = record_random_toy_episodes(tmp_path, 2)
     model = BPPO("MultiInputPolicy", env, n_steps=16, batch_size=8, n_epochs=1, seed=0)
     logger, writer = memory_logger()
     model.set_logger(logger)

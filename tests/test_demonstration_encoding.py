@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from toy_helpers import ActionSpaceEnv, make_toy
+from toy_helpers import ActionSpaceEnv, make_toy, record_random_toy_episodes
 
 from sb3_branching import BDQ, BPPO, DatasetError, Demonstrations, DiscretizeActions, HybridActionWrapper
 from sb3_branching.bppo.callbacks import InterleavedBC
-from sb3_branching.envs.minerl import load_demonstrations, record_demonstrations
+from sb3_branching.envs.minerl import load_demonstrations
 
 STEER = spaces.Dict({"fire": spaces.Discrete(2), "steer": spaces.Box(-7.5, 7.5, (1,))})
 
@@ -165,14 +165,7 @@ def test_to_encoding_converts_between_normalized_and_raw_units():
 
 # --- the MineRL-format loader -----------------------------------------------------------------------------------------
 def test_load_demonstrations_records_the_env_encoding(tmp_path):
-    env = make_toy(obs_mode="dict", seed=0)
-    env.action_space.seed(0)
-
-    class Random:
-        def predict(self, obs, deterministic=True):
-            return env.action_space.sample(), None
-
-    record_demonstrations(env, Random(), 1, tmp_path, "HybridTargetPixels-v0", seed=0)
+    env = record_random_toy_episodes(tmp_path, 1)
     demos = load_demonstrations(tmp_path, "HybridTargetPixels-v0", env=env)
     assert demos.encoding == env.action_space
     discretized = load_demonstrations(tmp_path, "HybridTargetPixels-v0", env=DiscretizeActions(env, bins=3))

@@ -54,3 +54,19 @@ class ActionSpaceEnv(gym.Env):
         assert self.action_space.contains(action), action
         self.received.append(action)
         return np.zeros(2, dtype=np.float32), 0.0, False, len(self.received) % 5 == 0, {}
+
+
+def record_random_toy_episodes(folder, n_episodes: int) -> HybridActionWrapper:
+    """``n_episodes`` random episodes of the dict-observation toy task (8 steps each) recorded under ``folder`` in
+    MineRL's dataset format as ``HybridTargetPixels-v0``; returns the env they were recorded in."""
+    from sb3_branching.envs.minerl import record_demonstrations
+
+    env = make_toy(obs_mode="dict", seed=0)
+    env.action_space.seed(0)
+
+    class Random:
+        def predict(self, obs, deterministic=True):
+            return env.action_space.sample(), None
+
+    record_demonstrations(env, Random(), n_episodes, folder, "HybridTargetPixels-v0", seed=0)
+    return env
