@@ -193,7 +193,7 @@ def _thesis_bppo(env_id: str, seed: int) -> BPPO:
     from sb3_branching import HybridActionWrapper, zoo
 
     _, entry = zoo.resolve_hyperparams(str(zoo.default_hyperparams_file("bppo")), env_id, "demo")
-    skip = {"n_timesteps", "policy", "env_wrapper", "monitor_kwargs", "n_envs", "callback"}
+    skip = {"n_timesteps", "policy", "env_wrapper", "monitor_kwargs", "n_envs", "callback", zoo.RAY_ENTRY_KEY}
     kwargs = {k: v for k, v in entry.items() if k not in skip}
     kwargs["policy_kwargs"] = zoo.parse_literal(kwargs["policy_kwargs"])
     model = BPPO(entry["policy"], HybridActionWrapper(Monitor(gym.make(env_id))), seed=seed, **kwargs)
