@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from typing import Any, ClassVar, NamedTuple, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -20,7 +20,7 @@ from stable_baselines3.common.utils import (
 )
 
 from sb3_branching.bdq.dqfd import DQfDMixin, check_dqfd_arguments
-from sb3_branching.bdq.losses import TD_TARGETS, branch_td_loss, branch_td_targets, large_margin_loss
+from sb3_branching.bdq.losses import TD_TARGETS, BDQLoss, branch_td_loss, branch_td_targets, large_margin_loss
 from sb3_branching.bdq.masking import ActionMaskMixin, masked_q_values
 from sb3_branching.bdq.policies import (
     BranchingQNetwork,
@@ -57,26 +57,6 @@ def _buffer_kwargs(buffer_class: type[ReplayBuffer], kwargs: dict[str, Any], wan
         given = kwargs.setdefault(name, value)
         if given != value:
             raise ValueError(f"replay_buffer_kwargs[{name!r}]={given!r} contradicts the BDQ argument {value!r}")
-
-
-class BDQLoss(NamedTuple):
-    """
-    One gradient step's loss and what it was made of.
-
-    :param loss: scalar to minimise
-    :param td_errors: ``(batch, n_branches)`` TD errors ``y_d - Q_d(s, a_d)`` (detached), for the priorities
-    :param q_taken: ``(batch, n_branches)`` ``Q_d(s, a_d)`` (detached), for logging
-    :param q_values: ``(batch, n_branches, max_actions)`` online Q-values of the observations (with gradient), for
-        extra losses (e.g. DQfD's large-margin loss)
-    :param terms: the DQfD loss terms (detached batch means: ``td_loss``, ``n_step_loss``, ``margin_loss`` over the
-        demonstration samples, ``demo_fraction``), ``None`` for the plain BDQ loss
-    """
-
-    loss: th.Tensor
-    td_errors: th.Tensor
-    q_taken: th.Tensor
-    q_values: th.Tensor
-    terms: dict[str, th.Tensor] | None = None
 
 
 class BDQ(OffPolicyAtomicSaveMixin, DQfDMixin, ActionMaskMixin, OffPolicyAlgorithm):

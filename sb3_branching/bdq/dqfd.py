@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import Schedule
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from sb3_branching.bdq.bdq import BDQLoss
+    from sb3_branching.bdq.losses import BDQLoss
     from sb3_branching.bdq.policies import BranchingQNetwork, BranchingQPolicy
 
 __all__ = ["DQfDMixin", "check_dqfd_arguments"]

@@ -14,12 +14,34 @@ The loss terms of :class:`~sb3_branching.BDQ` with demonstrations, per action br
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch as th
 from torch.nn import functional as F
 
-__all__ = ["TD_TARGETS", "branch_td_loss", "branch_td_targets", "large_margin_loss"]
+__all__ = ["TD_TARGETS", "BDQLoss", "branch_td_loss", "branch_td_targets", "large_margin_loss"]
 
 TD_TARGETS = ("mean", "max", "independent")
+
+
+class BDQLoss(NamedTuple):
+    """
+    One gradient step's loss and what it was made of.
+
+    :param loss: scalar to minimise
+    :param td_errors: ``(batch, n_branches)`` TD errors ``y_d - Q_d(s, a_d)`` (detached), for the priorities
+    :param q_taken: ``(batch, n_branches)`` ``Q_d(s, a_d)`` (detached), for logging
+    :param q_values: ``(batch, n_branches, max_actions)`` online Q-values of the observations (with gradient), for
+        extra losses (e.g. DQfD's large-margin loss)
+    :param terms: the DQfD loss terms (detached batch means: ``td_loss``, ``n_step_loss``, ``margin_loss`` over the
+        demonstration samples, ``demo_fraction``), ``None`` for the plain BDQ loss
+    """
+
+    loss: th.Tensor
+    td_errors: th.Tensor
+    q_taken: th.Tensor
+    q_values: th.Tensor
+    terms: dict[str, th.Tensor] | None = None
 
 
 def large_margin_loss(q_values: th.Tensor, expert_actions: th.Tensor, margin: float) -> th.Tensor:
