@@ -20,6 +20,7 @@ from sb3_branching.common.checkpoints import (
     check_count,
     read_checkpoint,
 )
+from sb3_branching.common.model_zip import package_version
 from sb3_branching.common.run_folder import (
     RunFileError,
     RunFolderBusyError,
@@ -33,13 +34,6 @@ __all__ = ["VERSION_KEY", "claim_run_folder", "load_run_args", "package_version"
 
 #: the key of the package version that wrote a checkpoint state
 VERSION_KEY = "sb3_branching_version"
-
-
-def package_version() -> str:
-    """:return: ``sb3_branching.__version__`` (written into each checkpoint state)"""
-    import sb3_branching
-
-    return str(sb3_branching.__version__)
 
 
 def claim_run_folder(run_dir: str, flag: str) -> None:
