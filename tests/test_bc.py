@@ -449,3 +449,27 @@ def test_doom_pretrain_beats_random_and_demo_beats_plain(tmp_path):
     plain.learn(2048)
     demo_return, plain_return = evaluate(greedy(model)), evaluate(greedy(plain))
     assert demo_return > plain_return + 10, (demo_return, plain_return)
+
+
+def test_bc_and_value_optimizers_use_fused_adam_and_take_the_same_steps():
+    """Adam's fused kernel (one op for every parameter, as BDQ's optimizer) unless the user picks an implementation;
+    it is the same algorithm: a few BC and critic steps end where the per-tensor loop ends, within float rounding."""
+    from sb3_branching.bppo.bc import ValueTrainer
+
+    demos = toy_demos(4)
+    ends = {}
+    for fused in (True, False):
+        # SB3's own optimizer_kwargs for PPO are {"eps": 1e-5}: kept when choosing the per-tensor loop
+        kwargs = {} if fused else dict(policy_kwargs=dict(optimizer_kwargs=dict(fused=False, eps=1e-5)))
+        model = BPPO("MlpPolicy", make_toy(seed=0), seed=0, **kwargs)
+        bc = BCTrainer(model.policy, demos, batch_size=16, seed=0)
+        value = ValueTrainer(model.policy, demos, gamma=0.99, batch_size=16, seed=0)
+        assert bool(bc.optimizer.defaults["fused"]) is fused and bool(value.optimizer.defaults["fused"]) is fused
+        for _ in bc.steps(5):
+            pass
+        for _ in value.steps(5):
+            pass
+        ends[fused] = th.nn.utils.parameters_to_vector(model.policy.parameters()).detach().clone()
+    start = th.nn.utils.parameters_to_vector(BPPO("MlpPolicy", make_toy(seed=0), seed=0).policy.parameters()).detach()
+    assert not th.allclose(ends[True], start)  # the steps moved the weights
+    th.testing.assert_close(ends[True], ends[False], rtol=0, atol=1e-5)

@@ -14,6 +14,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_branching.common.masks import MaskedPredictMixin, MaybeMasks, pad_masks
+from sb3_branching.common.optimizers import fused_optimizer_kwargs
 from sb3_branching.common.precision import autocast, check_precision
 from sb3_branching.common.presets import (
     PresetLoadMixin,
@@ -297,21 +298,6 @@ class BranchingQNetwork(BasePolicy):
         return data
 
 
-def fused_optimizer_kwargs(optimizer_class: type[th.optim.Optimizer], kwargs: dict[str, Any]) -> dict[str, Any]:
-    """
-    ``kwargs`` with ``fused=True`` added for Adam / AdamW when neither ``fused`` nor ``foreach`` is set: the fused
-    kernel updates every parameter in one op (the same algorithm), which on CPU saves most of the optimizer's per-tensor
-    overhead (measured in benchmarks/bdq.py). Pass ``optimizer_kwargs=dict(fused=False)`` for the per-tensor loop.
-
-    :param optimizer_class: the optimizer class
-    :param kwargs: the user's optimizer keyword arguments
-    :return: the keyword arguments to build the optimizer with
-    """
-    if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(kwargs):
-        return {**kwargs, "fused": True}
-    return dict(kwargs)
-
-
 class BranchingQPolicy(MaskedPredictMixin, PresetLoadMixin, BasePolicy):
     """
     BDQ policy: an online and a target :class:`BranchingQNetwork` (thesis 3.2, 4.3.1).
@@ -343,7 +329,7 @@ class BranchingQPolicy(MaskedPredictMixin, PresetLoadMixin, BasePolicy):
     :param normalize_images: divide images by 255
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments (without the learning rate); Adam and AdamW get ``fused=True``
-        unless ``fused`` or ``foreach`` is given (see :func:`fused_optimizer_kwargs`)
+        unless ``fused`` or ``foreach`` is given (see :func:`~sb3_branching.common.optimizers.fused_optimizer_kwargs`)
     :param preset: ``"sb3"`` (SB3 DQN's cost) or ``"thesis"`` (thesis 4.3.1)
     :param precision: ``"fp32"`` or ``"bf16"`` (mixed precision, see above)
     :raises PresetMismatchError: from ``load_state_dict`` (``BDQ.load``) when the saved weights are the thesis

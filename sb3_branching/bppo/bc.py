@@ -25,6 +25,7 @@ from torch.nn import functional as F
 
 from sb3_branching.common.demonstrations import Demonstrations, check_actions_fit, complete_episodes, discounted_returns
 from sb3_branching.common.distributions import HybridDistribution
+from sb3_branching.common.optimizers import fused_optimizer_kwargs
 from sb3_branching.common.spaces import hybrid_layout
 
 __all__ = [
@@ -190,7 +191,8 @@ def _frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
 class BCTrainer:
     """
     Gradient steps of behaviour cloning on the actor of a branching policy, with its own optimizer (the policy's
-    optimizer and the critic are untouched). With ``vec_normalize`` (the model's ``VecNormalize``, which RL's
+    optimizer class and keywords, Adam with its fused kernel: :func:`~sb3_branching.common.optimizers.fused_optimizer_kwargs`;
+    the policy's optimizer and the critic are untouched). With ``vec_normalize`` (the model's ``VecNormalize``, which RL's
     observations come through) the demonstrations' observations are normalised by it, with its current statistics,
     exactly as the replay buffer normalises DQfD's demonstrations (SB3's ``BaseBuffer._normalize_obs``): BC and RL
     see the same inputs.
@@ -233,7 +235,8 @@ class BCTrainer:
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.vec_normalize = vec_normalize
         self.parameters = actor_parameters(policy)
-        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **policy.optimizer_kwargs)  # type: ignore[call-arg]
+        kwargs = fused_optimizer_kwargs(policy.optimizer_class, policy.optimizer_kwargs)
+        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **kwargs)  # type: ignore[call-arg]
 
     def set_learning_rate(self, learning_rate: float) -> None:
         """:param learning_rate: the new learning rate of the BC optimizer"""
@@ -362,7 +365,8 @@ class ValueTrainer:
         self.parameters = critic_parameters(policy)
         critic = {id(p) for p in self.parameters}
         self._others = [p for p in policy.parameters() if id(p) not in critic and p.requires_grad]
-        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **policy.optimizer_kwargs)  # type: ignore[call-arg]
+        kwargs = fused_optimizer_kwargs(policy.optimizer_class, policy.optimizer_kwargs)
+        self.optimizer = policy.optimizer_class(self.parameters, lr=learning_rate, **kwargs)  # type: ignore[call-arg]
 
     def targets(self, vec_normalize: VecNormalize | None = None) -> np.ndarray:
         """
