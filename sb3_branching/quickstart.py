@@ -64,8 +64,11 @@ def main(argv: list[str] | None = None) -> str:
     os.makedirs(run_dir, exist_ok=True)
     # the batched fast path: n_envs envs stepped together, one policy forward pass for all of them
     env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, monitor_dir=run_dir, wrapper_class=HybridActionWrapper)
-    # thesis values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, T=8 segments; 1024 steps per update (as the thesis'
-    # single env), bigger minibatches and fewer epochs to fit a 2-core CPU
+    # thesis values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, T=8 segments, 1024 steps per update (the thesis' single
+    # env x 1024, here 8 batched envs). Not the thesis': batch 128 (thesis 32) and SB3's default network (thesis: its
+    # larger network, preset="thesis"), to fit a few minutes on a 2-core CPU; a learned std starting at 1 (thesis:
+    # fixed at 1 degree = 0.1; 2 seeds of 40,960 steps with it were not clearly ahead of random either); n_epochs=4
+    # and ent_coef=0.01 (the thesis gives none)
     model = BPPO(
         "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy",
         env,
