@@ -135,13 +135,13 @@ def jobs(sections: Sequence[str], seeds: Sequence[int], steps: int, toy_steps: i
 # --- one job (in its own process) -------------------------------------------------------------------------------------
 def _hyperparams(job: Job) -> tuple[dict[str, Any], dict[str, Any]]:
     """The entry's constructor keywords (with the job's policy_kwargs over its own) and its zoo keys."""
-    from sb3_branching import zoo
+    from sb3_branching.zoo import registry
 
-    _, entry = zoo.resolve_hyperparams(zoo.default_hyperparams_file(job.algo), job.entry)
-    zoo_keys = {k: entry.pop(k) for k in list(entry) if k in zoo.ZOO_KEYS}
-    entry.pop(zoo.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments (--vec-env ray), not the model's
+    _, entry = registry.resolve_hyperparams(registry.default_hyperparams_file(job.algo), job.entry)
+    zoo_keys = {k: entry.pop(k) for k in list(entry) if k in registry.ZOO_KEYS}
+    entry.pop(registry.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments (--vec-env ray), not the model's
     given = entry.get("policy_kwargs", {})
-    policy_kwargs = zoo.parse_literal(given) if isinstance(given, str) else dict(given)
+    policy_kwargs = registry.parse_literal(given) if isinstance(given, str) else dict(given)
     entry["policy_kwargs"] = {**policy_kwargs, **_policy_kwargs(job.policy_kwargs)}
     if job.env_id == TOY_PIXELS:
         entry["policy"] = "MultiInputPolicy"  # the toy entry's MlpPolicy on the Dict observations of its pixel twin
@@ -166,12 +166,13 @@ def _make_env(job: Job, zoo_keys: dict[str, Any], segment: int) -> Any:
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_branching import HybridActionWrapper, zoo
+    from sb3_branching import HybridActionWrapper
+    from sb3_branching.zoo import registry
 
     if zoo_keys.get("env_wrapper") not in (None, "sb3_branching.HybridActionWrapper"):
         raise ValueError(f"{job.entry}: only HybridActionWrapper entries are supported, got {zoo_keys['env_wrapper']}")
     monitor_kwargs = zoo_keys.get("monitor_kwargs") or {}
-    monitor_kwargs = zoo.parse_literal(monitor_kwargs) if isinstance(monitor_kwargs, str) else dict(monitor_kwargs)
+    monitor_kwargs = registry.parse_literal(monitor_kwargs) if isinstance(monitor_kwargs, str) else dict(monitor_kwargs)
     folder = job.folder(job.extra["root"])
 
     def factory(rank: int) -> Any:
@@ -209,13 +210,13 @@ def run_one(job: Job) -> None:
     """Train ``job`` (resuming from its checkpoint), then compress its Monitor logs and mark it done."""
     import torch as th
 
-    from sb3_branching import zoo
+    from sb3_branching.zoo import registry
 
     th.set_num_threads(1)
     folder = job.folder(job.extra["root"])
     os.makedirs(folder, exist_ok=True)
     hyperparams, zoo_keys = _hyperparams(job)
-    cls = zoo.algorithm_class(job.algo)  # the CLI's classes (atomic saves)
+    cls = registry.algorithm_class(job.algo)  # the CLI's classes (atomic saves)
     state = read_checkpoint(folder)
     if state is None:
         for stale in glob.glob(os.path.join(folder, "*.monitor.csv")):

@@ -26,7 +26,7 @@ and ``--only`` (substring of the job name) select what runs.
 Every job is one ``python -m sb3_branching train ... --checkpoint-every N`` process (``--checkpoint-every``, default
 25,000 env steps), writing its rl-zoo3 run folder under ``<root>/runs/<section>/<job>/`` and its console output to
 ``<job>.log``. A finished job (``<job>.done``) is skipped; an interrupted one (killed, crashed, Ctrl-C) is resumed
-from its last checkpoint with ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo_resume`:
+from its last checkpoint with ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo.resume`:
 same run folder, Monitor logs cut back to the checkpoint, step count and schedules continued, no second
 pretraining); one that died before its first checkpoint starts again. Beside its Monitor logs, the run folder
 ``<root>/runs/<section>/<job>/<algo>/<env>_1/`` holds ``progress.csv``, the SB3 logger's records of the run (one row

@@ -8,10 +8,15 @@ from sb3_branching.bppo import BPPO, BranchingPolicy, InterleavedBC
 from sb3_branching.common.buffers import PrioritizedReplayBuffer
 from sb3_branching.common.demonstrations import DatasetError, Demonstrations
 from sb3_branching.common.distributions import HybridDistribution, NonFiniteError
-from sb3_branching.common.ray_vec_env import ActorRestartError, RayVecEnv  # imports ray only when one is created
-from sb3_branching.common.restart import EnvRestartError, EnvTimeoutError, RestartOnCrash
 from sb3_branching.common.save_util import ModelLoadError
 from sb3_branching.common.spaces import HybridBox
+from sb3_branching.common.vec_env import (  # RayVecEnv imports ray only when one is created
+    ActorRestartError,
+    EnvRestartError,
+    EnvTimeoutError,
+    RayVecEnv,
+    RestartOnCrash,
+)
 from sb3_branching.common.wrappers import ContinuousRelaxation, DiscretizeActions, HybridActionWrapper
 from sb3_branching.envs.minerl import load_demonstrations, record_demonstrations, write_minerl_dataset
 from sb3_branching.ppo_mask import MaskableBranchingPolicy

@@ -1,6 +1,6 @@
-"""``python -m sb3_branching {train,enjoy,report}`` (see :mod:`sb3_branching.cli`)."""
+"""``python -m sb3_branching {train,enjoy,report}`` (see :mod:`sb3_branching.zoo.cli`)."""
 
-from sb3_branching.cli import main
+from sb3_branching.zoo.cli import main
 
 if __name__ == "__main__":
     main()

@@ -85,7 +85,7 @@ cd "$WORK/other_cwd"
 import os, sys
 
 import sb3_branching
-from sb3_branching.zoo import default_hyperparams_file
+from sb3_branching.zoo.registry import default_hyperparams_file
 
 repo, venv, version = sys.argv[1:]
 where = os.path.realpath(sb3_branching.__file__)

@@ -15,10 +15,10 @@ import zipfile
 import pandas as pd
 import pytest
 
-from sb3_branching import cli
 from sb3_branching.common.checkpoints import read_checkpoint
 from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
 from sb3_branching.report import ProgressLogError, read_progress_log
+from sb3_branching.zoo import cli
 
 TOY = "sb3_branching/HybridTarget-v0"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

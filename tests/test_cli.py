@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import importlib
 import inspect
 import os
 import subprocess
@@ -16,10 +17,10 @@ import rl_zoo3
 import yaml
 
 import sb3_branching  # noqa: F401
-from sb3_branching import cli, zoo
 from sb3_branching.callbacks import LearnFromDemonstrations
+from sb3_branching.zoo import cli, registry
 
-HYPERPARAMS = {algo: os.path.join(zoo.HYPERPARAMS_DIR, f"{algo}.yml") for algo in ("bppo", "ppo", "bdq", "a2c")}
+HYPERPARAMS = {algo: os.path.join(registry.HYPERPARAMS_DIR, f"{algo}.yml") for algo in ("bppo", "ppo", "bdq", "a2c")}
 REGISTERED = cli.register_algorithms()
 TOY = "sb3_branching/HybridTarget-v0"
 DOOM = "sb3_branching/DoomNavigateDense-v0"
@@ -61,7 +62,7 @@ def test_yaml_files_parse(algo: str) -> None:
         if ":reduced" in key or key.endswith("-reduced"):
             assert any("ReduceActionDims" in str(w) for w in entry["env_wrapper"]), key
         if ":demo" in key:
-            assert zoo.demo_callback_kwargs(dict(entry)), key
+            assert registry.demo_callback_kwargs(dict(entry)), key
 
 
 @pytest.mark.parametrize(("algo", "key"), _entries())
@@ -75,14 +76,14 @@ def test_entry_arguments_are_valid(algo: str, key: str, tmp_path, monkeypatch) -
     for klass in cls.__mro__:
         if "__init__" in vars(klass):
             accepted |= set(inspect.signature(klass.__init__).parameters)
-    unknown = set(entry) - ZOO_KEYS - zoo.CLI_KEYS - accepted  # CLI_KEYS: read by our train, never by rl-zoo3
+    unknown = set(entry) - ZOO_KEYS - registry.CLI_KEYS - accepted  # CLI_KEYS: read by our train, never by rl-zoo3
     assert not unknown, f"{key}: {unknown} are not {cls.__name__} arguments"
     for name in ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs"):
         if isinstance(entry.get(name), str):
             assert isinstance(eval(entry[name]), dict)
-            assert zoo.parse_literal(entry[name]) == eval(entry[name])  # enjoy reads monitor_kwargs without eval
+            assert registry.parse_literal(entry[name]) == eval(entry[name])  # enjoy reads monitor_kwargs without eval
     monkeypatch.setenv("MINERL_DATA_ROOT", str(tmp_path))  # the demo entries' dataset
-    zoo.check_hyperparams(cls, entry, key)
+    registry.check_hyperparams(cls, entry, key)
 
 
 def _buildable() -> list[tuple[str, str]]:
@@ -104,7 +105,7 @@ def test_entry_builds_its_model(algo: str, key: str, tmp_path) -> None:
     _, entry = cli.resolve_hyperparams(HYPERPARAMS[algo], env_id, variant or None)
     if "buffer_size" in entry:
         entry["buffer_size"] = 1000  # the structure is what is tested, not the memory
-    entry.pop(zoo.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments: the CLI takes them out before rl-zoo3 sees the entry
+    entry.pop(registry.RAY_ENTRY_KEY, None)  # RayVecEnv's arguments: the CLI takes them out before rl-zoo3 sees the entry
     conf = tmp_path / "conf.yml"
     conf.write_text(yaml.safe_dump({env_id: entry}))
     manager = ExperimentManager(
@@ -302,30 +303,30 @@ def test_valid_params_pass_the_check() -> None:
     """What rl-zoo3's StoreDict evaluates is accepted: numbers, quoted strings, dict(...) strings, zoo names."""
     items = ["n_steps:64", "learning_rate:'lin_1e-3'", 'policy_kwargs:"dict(net_arch=[64])"', "clip_range:0.1",
              "policy_kwargs:dict(activation_fn=nn.Tanh)", "train_freq:(4, 'step')", "ent_coef:1e-3"]  # fmt: skip
-    assert list(zoo.check_key_values(items, "-params")) == [
+    assert list(registry.check_key_values(items, "-params")) == [
         "n_steps", "learning_rate", "policy_kwargs", "clip_range", "train_freq", "ent_coef"]  # fmt: skip
-    zoo.check_hyperparams(REGISTERED["bppo"], {"n_timesteps": 1}, "x", zoo.check_key_values(items[:4], "-params"))
+    registry.check_hyperparams(REGISTERED["bppo"], {"n_timesteps": 1}, "x", registry.check_key_values(items[:4], "-params"))
 
 
 def test_constructor_keywords_follow_kwargs_up_the_mro() -> None:
     from stable_baselines3 import PPO
 
-    bppo = zoo.constructor_keywords(REGISTERED["bppo"])
+    bppo = registry.constructor_keywords(REGISTERED["bppo"])
     assert {"segment_length", "branch_loss", "n_steps", "clip_range", "learning_rate", "policy"} <= bppo
     assert "kwargs" not in bppo and "self" not in bppo
-    assert zoo.constructor_keywords(PPO) == set(inspect.signature(PPO.__init__).parameters) - {"self"}
-    demo = zoo.constructor_keywords(LearnFromDemonstrations)
+    assert registry.constructor_keywords(PPO) == set(inspect.signature(PPO.__init__).parameters) - {"self"}
+    demo = registry.constructor_keywords(LearnFromDemonstrations)
     assert demo == {"data_dir", "env_name", "pretrain_steps", "batch_size", "every_episodes", "gradient_steps",
                     "fit_value", "learning_rate", "load_kwargs", "verbose"}  # fmt: skip
 
 
 def test_parse_literal() -> None:
-    assert zoo.parse_literal("dict(info_keywords=('is_success',))") == {"info_keywords": ("is_success",)}
-    assert zoo.parse_literal(" {'a': [1, 2.5, None]} ") == {"a": [1, 2.5, None]}
-    assert zoo.parse_literal("dict(a=dict(b=True))") == {"a": {"b": True}}
+    assert registry.parse_literal("dict(info_keywords=('is_success',))") == {"info_keywords": ("is_success",)}
+    assert registry.parse_literal(" {'a': [1, 2.5, None]} ") == {"a": [1, 2.5, None]}
+    assert registry.parse_literal("dict(a=dict(b=True))") == {"a": {"b": True}}
     for bad in ("__import__('os')", "dict(**x)", "nn.Tanh", "dict(1)"):
         with pytest.raises((ValueError, SyntaxError)):
-            zoo.parse_literal(bad)
+            registry.parse_literal(bad)
 
 
 def test_enjoy_names_a_run_without_model(tmp_path, monkeypatch, capsys) -> None:
@@ -406,7 +407,7 @@ def test_demos_need_a_demo_entry(tmp_path, monkeypatch, capsys) -> None:
 def test_resolve_puts_demos_into_the_callback(tmp_path) -> None:
     key, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo", demos=str(tmp_path))
     assert key == f"{DOOM}:demo"
-    (kwargs,) = zoo.demo_callback_kwargs(entry)
+    (kwargs,) = registry.demo_callback_kwargs(entry)
     assert kwargs["data_dir"] == str(tmp_path) and kwargs["pretrain_steps"] == 50_000 and kwargs["every_episodes"] == 2
     # the file itself is not modified, and the plain entry has no callback
     _, plain = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM)
@@ -422,7 +423,9 @@ def test_demonstration_callback_without_dataset(monkeypatch) -> None:
     assert callback.data_root() == "/data/minerl"
     with pytest.raises(ValueError, match="every_episodes"):
         LearnFromDemonstrations(every_episodes=-1)
-    assert cli.LearnFromDemonstrations is LearnFromDemonstrations  # the old hyperparameter-file name still loads
+    # the name 0.1.0's hyperparameter files give the callback still imports, as rl-zoo3 imports it
+    old_module, _, name = "sb3_branching.cli.LearnFromDemonstrations".rpartition(".")
+    assert getattr(importlib.import_module(old_module), name) is LearnFromDemonstrations
 
 
 def test_help(capsys) -> None:
@@ -447,7 +450,7 @@ def test_train_with_demos_doom(tmp_path, monkeypatch) -> None:
     env.close()
     _, entry = cli.resolve_hyperparams(HYPERPARAMS["bppo"], DOOM, "demo")
     entry.update(n_steps=32, batch_size=32, n_epochs=1)
-    (kwargs,) = zoo.demo_callback_kwargs(entry)
+    (kwargs,) = registry.demo_callback_kwargs(entry)
     kwargs.update(pretrain_steps=5, batch_size=8, gradient_steps=2)
     (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
     _run(["train", "--algo", "bppo", "--env", DOOM, "-conf", "demo.yml", "--demos", "data", "-n", "32", "--eval-freq", "-1",
@@ -472,7 +475,7 @@ def test_train_bdq_with_demos_doom(tmp_path, monkeypatch) -> None:
     _, entry = cli.resolve_hyperparams(HYPERPARAMS["bdq"], DOOM, "demo")
     entry.update(buffer_size=64, learning_starts=16, batch_size=8, train_freq=16, frame_stack=2,
                  replay_buffer_kwargs="dict(frame_stack=2)")  # fmt: skip
-    (kwargs,) = zoo.demo_callback_kwargs(entry)
+    (kwargs,) = registry.demo_callback_kwargs(entry)
     kwargs.update(pretrain_steps=3, batch_size=8)
     (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
     seen = {}

@@ -21,11 +21,11 @@ import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 
 import sb3_branching  # noqa: F401  (registers the ids)
-from sb3_branching import cli
-from sb3_branching.common.ray_vec_env import RayVecEnv
 from sb3_branching.common.vec_env import SubprocVecEnv
-from sb3_branching.zoo import HYPERPARAMS_DIR, RAY_ENTRY_KEY
-from sb3_branching.zoo_vec_env import VecEnvChoice, add_vec_env_flags, drop_option, vec_env_choice, zoo_vec_env
+from sb3_branching.common.vec_env.ray_vec_env import RayVecEnv
+from sb3_branching.zoo import cli
+from sb3_branching.zoo.registry import HYPERPARAMS_DIR, RAY_ENTRY_KEY
+from sb3_branching.zoo.vec_env import VecEnvChoice, add_vec_env_flags, drop_option, vec_env_choice, zoo_vec_env
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOY = "sb3_branching/HybridTarget-v0"

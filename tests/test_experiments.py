@@ -103,7 +103,7 @@ def test_replicates_train_on_disjoint_env_seeds() -> None:
     """rl-zoo3 seeds env i with seed + i: the replicates' env seed ranges (all n_envs of each entry) never overlap."""
     import yaml
 
-    from sb3_branching.zoo import HYPERPARAMS_DIR
+    from sb3_branching.zoo.registry import HYPERPARAMS_DIR
 
     experiments = load_benchmark("experiments")
     job_list = experiments.jobs(["main", "reduced", "ablation", "extra"], [0, 1, 2], 1000, [0, 1])

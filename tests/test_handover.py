@@ -190,12 +190,13 @@ def _thesis_bppo(env_id: str, seed: int) -> BPPO:
     import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
 
-    from sb3_branching import HybridActionWrapper, zoo
+    from sb3_branching import HybridActionWrapper
+    from sb3_branching.zoo import registry
 
-    _, entry = zoo.resolve_hyperparams(str(zoo.default_hyperparams_file("bppo")), env_id, "demo")
-    skip = {"n_timesteps", "policy", "env_wrapper", "monitor_kwargs", "n_envs", "callback", zoo.RAY_ENTRY_KEY}
+    _, entry = registry.resolve_hyperparams(str(registry.default_hyperparams_file("bppo")), env_id, "demo")
+    skip = {"n_timesteps", "policy", "env_wrapper", "monitor_kwargs", "n_envs", "callback", registry.RAY_ENTRY_KEY}
     kwargs = {k: v for k, v in entry.items() if k not in skip}
-    kwargs["policy_kwargs"] = zoo.parse_literal(kwargs["policy_kwargs"])
+    kwargs["policy_kwargs"] = registry.parse_literal(kwargs["policy_kwargs"])
     model = BPPO(entry["policy"], HybridActionWrapper(Monitor(gym.make(env_id))), seed=seed, **kwargs)
     model.set_logger(memory_logger()[0])
     return model
@@ -203,10 +204,10 @@ def _thesis_bppo(env_id: str, seed: int) -> BPPO:
 
 def _demo_callback(env_id: str) -> dict:
     """The keyword arguments of the ``:demo`` entry's LearnFromDemonstrations."""
-    from sb3_branching import zoo
+    from sb3_branching.zoo import registry
 
-    _, entry = zoo.resolve_hyperparams(str(zoo.default_hyperparams_file("bppo")), env_id, "demo")
-    (kwargs,) = zoo.demo_callback_kwargs(entry)
+    _, entry = registry.resolve_hyperparams(str(registry.default_hyperparams_file("bppo")), env_id, "demo")
+    (kwargs,) = registry.demo_callback_kwargs(entry)
     return dict(kwargs)
 
 

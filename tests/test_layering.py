@@ -20,7 +20,15 @@ COMMON_MODULES = sorted(
     if not info.name.rsplit(".", 1)[-1].startswith("_")
 )
 #: rooms above ``common`` (data flows env -> wrapper -> policy -> algorithm -> report)
-UPPER_ROOMS = ("sb3_branching.envs", "sb3_branching.bppo", "sb3_branching.bdq", "sb3_branching.report", "sb3_branching.cli")
+UPPER_ROOMS = (
+    "sb3_branching.envs",
+    "sb3_branching.bppo",
+    "sb3_branching.bdq",
+    "sb3_branching.report",
+    "sb3_branching.callbacks",
+    "sb3_branching.cli",
+    "sb3_branching.zoo",
+)
 
 
 def _modules_after(code: str) -> list[str]:

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 import sb3_branching
-from sb3_branching import cli, zoo
+from sb3_branching.zoo import cli, registry
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE = os.path.dirname(os.path.abspath(sb3_branching.__file__))
@@ -54,8 +54,8 @@ def _train_error(args: list[str], capsys) -> str:
 @pytest.mark.parametrize("algo", ALGOS)
 def test_default_file_is_the_packaged_one_from_an_empty_directory(algo, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    path = zoo.default_hyperparams_file(algo)
-    assert path == os.path.join(PACKAGE, "hyperparams", f"{algo}.yml") == os.path.join(zoo.HYPERPARAMS_DIR, f"{algo}.yml")
+    path = registry.default_hyperparams_file(algo)
+    assert path == os.path.join(PACKAGE, "hyperparams", f"{algo}.yml") == os.path.join(registry.HYPERPARAMS_DIR, f"{algo}.yml")
     with open(path) as fh:
         assert TOY in yaml.safe_load(fh)
 
@@ -64,12 +64,12 @@ def test_a_hyperparams_folder_in_the_working_directory_does_not_shadow_the_packa
     (tmp_path / "hyperparams").mkdir()
     (tmp_path / "hyperparams" / "bppo.yml").write_text(f"{TOY}:\n  n_timesteps: 1\n  bogus_key: 1\n")
     monkeypatch.chdir(tmp_path)
-    assert zoo.default_hyperparams_file("bppo") == os.path.join(PACKAGE, "hyperparams", "bppo.yml")
+    assert registry.default_hyperparams_file("bppo") == os.path.join(PACKAGE, "hyperparams", "bppo.yml")
 
 
 def test_an_algorithm_without_packaged_file_gets_the_zoo_default() -> None:
-    assert zoo.default_hyperparams_file("dqn") is None  # rl-zoo3's own dqn.yml is used then
-    assert sorted(os.listdir(zoo.HYPERPARAMS_DIR)) == sorted(f"{algo}.yml" for algo in ALGOS)
+    assert registry.default_hyperparams_file("dqn") is None  # rl-zoo3's own dqn.yml is used then
+    assert sorted(os.listdir(registry.HYPERPARAMS_DIR)) == sorted(f"{algo}.yml" for algo in ALGOS)
 
 
 def test_train_checks_the_packaged_file_and_conf_replaces_it(tmp_path, monkeypatch, capsys) -> None:

@@ -19,10 +19,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 
 import sb3_branching  # noqa: F401  (registers the ids)
-from sb3_branching import cli
 from sb3_branching.common.checkpoints import CheckpointError, compress_run_logs, cut_progress_log
 from sb3_branching.common.progress_log import PROGRESS_FILE, ContinuedCSVOutputFormat, ProgressLog
 from sb3_branching.report import ProgressLogError, progress_log_file, read_progress_log
+from sb3_branching.zoo import cli
 
 TOY = "sb3_branching/HybridTarget-v0"
 RUN = "logs/bppo/sb3_branching-HybridTarget-v0_1"

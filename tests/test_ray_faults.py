@@ -26,8 +26,8 @@ from stable_baselines3.common.monitor import Monitor
 from test_ray_vec_env import _monitor_rows, toy_env
 
 from sb3_branching import RayVecEnv
-from sb3_branching.common.ray_actor import NotSentError, ObservationShapeError
-from sb3_branching.common.ray_channels import HANDSHAKE_TIMEOUT
+from sb3_branching.common.vec_env.ray_actor import NotSentError, ObservationShapeError
+from sb3_branching.common.vec_env.ray_channels import HANDSHAKE_TIMEOUT
 from sb3_branching.envs.toy import HybridTargetEnv
 
 

@@ -1,4 +1,4 @@
-"""``python -m sb3_branching record-video``: the mp4 of a trained run and the PNG frame strip (sb3_branching.video)."""
+"""``python -m sb3_branching record-video``: the mp4 of a trained run and the PNG frame strip (sb3_branching.zoo.video)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 import rl_zoo3
 
 import sb3_branching  # noqa: F401
-from sb3_branching import cli
-from sb3_branching.video import frame_strip, save_png, strip_indices
+from sb3_branching.zoo import cli
+from sb3_branching.zoo.video import frame_strip, save_png, strip_indices
 
 Image = pytest.importorskip("PIL.Image")
 
@@ -225,7 +225,7 @@ def test_record_video_frames_are_the_reset_frame_and_one_per_step(tmp_path) -> N
     """Frame i of the video (and of the strip) is the render after step i, across episode ends."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_branching.video import record_video
+    from sb3_branching.zoo.video import record_video
 
     recording = record_video(_ZeroPolicy(), DummyVecEnv([_CounterEnv]), str(tmp_path), 20, "counter", strip_frames=3)
     assert recording.n_frames == 21 and os.path.basename(recording.video_path) == "counter-step-0-to-step-20.mp4"
@@ -238,7 +238,7 @@ def test_record_video_frames_are_the_reset_frame_and_one_per_step(tmp_path) -> N
 def test_record_video_without_rgb_array_mode(tmp_path) -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_branching.video import NoFrameError, record_video
+    from sb3_branching.zoo.video import NoFrameError, record_video
 
     with pytest.raises(NoFrameError, match="the env's render_mode must be 'rgb_array', not None"):
         record_video(_ZeroPolicy(), DummyVecEnv([lambda: _CounterEnv(render_mode=None)]), str(tmp_path), 5)

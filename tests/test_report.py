@@ -571,7 +571,7 @@ def test_report_of_failed_runs_only(tmp_path) -> None:
 
 
 def test_cli_report_names_bad_files_and_strict_fails_with_the_path(logs, tmp_path, capsys) -> None:
-    from sb3_branching.cli import main
+    from sb3_branching.zoo.cli import main
 
     bad = os.path.join(logs, "bppo", f"{SLUG}_1", "1.monitor.csv")
     with open(bad, "w") as fh:

@@ -14,7 +14,7 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 
 from sb3_branching import BranchingPolicy, HybridActionWrapper, HybridBox
-from sb3_branching.common.restart import EnvRestartError, EnvTimeoutError, RestartOnCrash
+from sb3_branching.common.vec_env.restart import EnvRestartError, EnvTimeoutError, RestartOnCrash
 from sb3_branching.envs.toy import HybridTargetEnv
 
 

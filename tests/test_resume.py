@@ -20,7 +20,6 @@ import yaml
 from run_helpers import TOY, exit_message, kill_after_checkpoint, model_zip_stub, train_process
 
 import sb3_branching  # noqa: F401  (registers the ids)
-from sb3_branching import cli
 from sb3_branching.common.checkpoints import (
     STATE_FILE,
     CheckpointError,
@@ -30,6 +29,7 @@ from sb3_branching.common.checkpoints import (
 )
 from sb3_branching.common.progress_log import PROGRESS_FILE, TIMESTEPS_KEY
 from sb3_branching.report import load_episodes, read_progress_log
+from sb3_branching.zoo import cli
 
 PIXELS = "sb3_branching/HybridTargetPixels-v0"
 EPISODE = 8  # HybridTargetEnv's episode length: every episode is 8 steps

@@ -20,9 +20,9 @@ import pytest
 from run_helpers import ENV, TOY, exit_message, kill_after_checkpoint, train_process, wait_for_checkpoint
 
 import sb3_branching
-from sb3_branching import cli
 from sb3_branching.common.checkpoints import STATE_FILE, remove_checkpoints
 from sb3_branching.common.run_folder import LOCK_FILE
+from sb3_branching.zoo import cli
 
 RUN = "logs/bppo/sb3_branching-HybridTarget-v0_1"
 ENV_NAME = "sb3_branching-HybridTarget-v0"
@@ -317,7 +317,7 @@ def test_enjoy_load_last_checkpoint_finds_the_packages_checkpoint(run_copy, caps
 
 def test_record_video_name_of_the_packages_checkpoint(run_copy, monkeypatch) -> None:
     """record-video names a package checkpoint's video as rl-zoo3 names its checkpoints' (checkpoint-N-...)."""
-    from sb3_branching.zoo_runs import find_run, run_parser
+    from sb3_branching.zoo.runs import find_run, run_parser
 
     monkeypatch.chdir(run_copy)
     args = run_parser("p", "d").parse_args(["--algo", "bppo", "--env", TOY, "-f", "logs", "--load-last-checkpoint"])
@@ -352,7 +352,7 @@ def test_resume_removes_stale_temporaries_and_warns_of_another_version(run_copy)
 
 def test_resume_of_a_checkpoint_without_a_version(run_copy, capsys) -> None:
     """A checkpoint.json of before the version key is resumable, without a warning."""
-    from sb3_branching.zoo_resume import resume_state
+    from sb3_branching.zoo.resume import resume_state
 
     run_dir = run_copy / RUN
     state = _state(run_dir)

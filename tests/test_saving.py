@@ -27,7 +27,7 @@ from toy_helpers import make_toy
 import sb3_branching
 from sb3_branching import BDQ, BPPO, BranchingPolicy, DiscretizeActions, ModelLoadError
 from sb3_branching.common.save_util import AtomicSaveVecNormalize, atomic_path
-from sb3_branching.zoo import AtomicSaveA2C, AtomicSavePPO, register_algorithms
+from sb3_branching.zoo.registry import AtomicSaveA2C, AtomicSavePPO, register_algorithms
 
 resource = pytest.importorskip("resource")  # POSIX only (file-size limits)
 
@@ -391,7 +391,7 @@ def test_damaged_replay_buffer(tmp_path):
 def test_cli_checkpoints_load_with_stock_ppo_and_enjoy_names_a_damaged_zip(tmp_path, monkeypatch, capsys):
     """``train --algo ppo`` (AtomicSavePPO) writes whole zips that stock ``PPO.load`` reads, without temporary files;
     ``enjoy`` on a truncated zip is one line naming it (exit 2), and writes no test log."""
-    from sb3_branching import cli
+    from sb3_branching.zoo import cli
 
     monkeypatch.chdir(tmp_path)
     env_id = "sb3_branching/HybridTarget-v0"

@@ -24,7 +24,7 @@ from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.env_checker import check_env as sb3_check_env  # noqa: E402
 
 from sb3_branching import BranchingPolicy, HybridActionWrapper  # noqa: E402
-from sb3_branching.common.restart import RestartOnCrash  # noqa: E402
+from sb3_branching.common.vec_env.restart import RestartOnCrash  # noqa: E402
 from sb3_branching.common.wrappers import DiscretizeActions  # noqa: E402
 from sb3_branching.envs import MineRLAdapter, ReduceActionDims, make_minerl  # noqa: E402
 from sb3_branching.envs.minerl import ACTION_KEYS, MINERL_ENV_IDS, MineRLEnvError  # noqa: E402

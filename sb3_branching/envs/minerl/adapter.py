@@ -41,7 +41,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_branching.common.restart import RestartOnCrash
+from sb3_branching.common.vec_env.restart import RestartOnCrash
 from sb3_branching.envs.action_layout import BUTTON_KEYS, native_action_space
 from sb3_branching.envs.minerl.actions import (
     PLACE_VALUES,

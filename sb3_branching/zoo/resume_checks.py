@@ -1,8 +1,8 @@
 """
-What ``train --resume RUN_DIR`` checks before it changes anything in the run folder (:mod:`sb3_branching.zoo_resume`):
+What ``train --resume RUN_DIR`` checks before it changes anything in the run folder (:mod:`sb3_branching.zoo.resume`):
 the folder is this process' (:func:`claim_run_folder`: the lock of :mod:`sb3_branching.common.run_folder`) and
 writable, its checkpoint state and the files it names are sound (:func:`resume_state`), and its ``args.yml`` reads
-safely (:func:`load_run_args`). Each refusal is a one-line :class:`~sb3_branching.zoo.CLIError` naming the file and
+safely (:func:`load_run_args`). Each refusal is a one-line :class:`~sb3_branching.zoo.registry.CLIError` naming the file and
 the key; nothing is changed then.
 """
 
@@ -28,7 +28,7 @@ from sb3_branching.common.run_folder import (
     lock_run_folder,
     unlock_run_folder,
 )
-from sb3_branching.zoo import CLIError
+from sb3_branching.zoo.registry import CLIError
 
 __all__ = ["VERSION_KEY", "claim_run_folder", "load_run_args", "package_version", "resume_state"]
 

@@ -11,7 +11,7 @@ and ``train`` exits with status 130) keeps its latest one.
 
 **Resume.** ``--resume RUN_DIR`` continues that run in its own folder, with the flags and hyperparameter entry of its
 start (read again from the same files), once the folder is locked and its checkpoint checked
-(:mod:`sb3_branching.zoo_resume_checks`):
+(:mod:`sb3_branching.zoo.resume_checks`):
 
 * the Monitor logs are cut back to their size at the checkpoint (episodes finished after it are trained again, not
   logged twice) and kept as ``<rank>.s<k>.monitor.csv``; the resumed segment ``k + 1`` writes ``<rank>.monitor.csv``
@@ -66,8 +66,8 @@ from sb3_branching.common.checkpoints import (
     write_checkpoint,
 )
 from sb3_branching.common.progress_log import PROGRESS_FILE, ProgressLog
-from sb3_branching.zoo import CLIError
-from sb3_branching.zoo_resume_checks import (
+from sb3_branching.zoo.registry import CLIError
+from sb3_branching.zoo.resume_checks import (
     VERSION_KEY,
     claim_run_folder,
     load_run_args,
@@ -235,7 +235,7 @@ def _zoo_algorithm(algo: str, wrap: Any) -> Iterator[None]:
     """``rl_zoo3.ALGOS[algo]`` replaced by ``wrap(ALGOS[algo])`` for the duration of the block (restored afterwards)."""
     import rl_zoo3
 
-    from sb3_branching.zoo import register_algorithms
+    from sb3_branching.zoo.registry import register_algorithms
 
     register_algorithms()
     saved = rl_zoo3.ALGOS[algo]

@@ -1,6 +1,6 @@
 """
-The channels :class:`~sb3_branching.common.ray_vec_env.RayVecEnv` talks to its actors
-(:class:`~sb3_branching.common.ray_actor.EnvHost`) through, and the authenticated connection they use.
+The channels :class:`~sb3_branching.common.vec_env.ray_vec_env.RayVecEnv` talks to its actors
+(:class:`~sb3_branching.common.vec_env.ray_actor.EnvHost`) through, and the authenticated connection they use.
 
 A channel carries one command at a time to a host and brings back its outcome:
 
@@ -27,7 +27,7 @@ import time
 from multiprocessing.connection import Connection, answer_challenge, deliver_challenge
 from typing import Any
 
-from sb3_branching.common.restart import EnvTimeoutError
+from sb3_branching.common.vec_env.restart import EnvTimeoutError
 
 __all__ = [
     "ENV_ERROR",

@@ -2,12 +2,12 @@
 :class:`RayVecEnv`: an SB3 ``VecEnv`` whose envs live in Ray actors, on this machine or spread over a Ray cluster,
 while the learner (the policy and its updates) stays in the calling process.
 
-Each actor hosts ``envs_per_actor`` envs (:class:`~sb3_branching.common.ray_actor.EnvHost`) and steps them together:
+Each actor hosts ``envs_per_actor`` envs (:class:`~sb3_branching.common.vec_env.ray_actor.EnvHost`) and steps them together:
 one message per actor per step, over a direct connection the actor opens back to the learner (or as a Ray call),
 the observations of its envs stacked into numpy arrays. Semantics are those of SB3's ``SubprocVecEnv``
 (auto-reset with ``terminal_observation``, ``reset_infos``, seeds and options used once, ``env_method`` /
 ``get_attr`` / ``set_attr`` / ``env_is_wrapped`` / ``render``). Faults follow the contract of
-:class:`~sb3_branching.common.restart.RestartOnCrash`: an actor that dies or does not answer within
+:class:`~sb3_branching.common.vec_env.restart.RestartOnCrash`: an actor that dies or does not answer within
 ``step_timeout`` is replaced, each of its envs ends its episode as truncated with ``info["env_restarted"] = True``,
 and :class:`ActorRestartError` is raised after ``max_restarts`` failures of the same actor in a row.
 
@@ -28,10 +28,10 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_branching.common.ray_actor import EnvHost, NotSentError, ObservationShapeError, combine, shape_mismatch, take
-from sb3_branching.common.ray_channels import ENV_ERROR, FAILED, OK, LostChannel, RayChannel, Rendezvous, describe
-from sb3_branching.common.ray_runtime import TRANSPORTS, RayRuntime, check_arguments, require_ray
-from sb3_branching.common.restart import EnvRestartError
+from sb3_branching.common.vec_env.ray_actor import EnvHost, NotSentError, ObservationShapeError, combine, shape_mismatch, take
+from sb3_branching.common.vec_env.ray_channels import ENV_ERROR, FAILED, OK, LostChannel, RayChannel, Rendezvous, describe
+from sb3_branching.common.vec_env.ray_runtime import TRANSPORTS, RayRuntime, check_arguments, require_ray
+from sb3_branching.common.vec_env.restart import EnvRestartError
 
 __all__ = ["TRANSPORTS", "ActorInfo", "ActorRestartError", "RayVecEnv", "check_arguments"]
 
@@ -96,7 +96,7 @@ class RayVecEnv(VecEnv):
     The env factories are pickled to the actors (cloudpickle), so they and the modules they import must be available
     on every node. Semantics are those of ``SubprocVecEnv``; the returned arrays are writable copies.
 
-    Faults (the contract of :class:`~sb3_branching.common.restart.RestartOnCrash`; details in the guide,
+    Faults (the contract of :class:`~sb3_branching.common.vec_env.restart.RestartOnCrash`; details in the guide,
     ``docs/guide/vec_envs.md``): an actor whose process dies or that does not answer within ``step_timeout`` /
     ``reset_timeout`` / ``start_timeout`` is killed and replaced by a fresh one, with new envs from the same
     factories, reset with seeds that follow from the last :meth:`seed` (``seed + i + 1000 * k`` for env ``i`` after

@@ -63,7 +63,7 @@ ZOO_KEYS = frozenset(
     }
 )
 #: entry keys ``python -m sb3_branching train`` reads itself and never hands to rl-zoo3 (``--vec-env ray``'s arguments,
-#: checked by :func:`sb3_branching.zoo_vec_env.vec_env_choice`)
+#: checked by :func:`sb3_branching.zoo.vec_env.vec_env_choice`)
 RAY_ENTRY_KEY = "ray_vec_env_kwargs"
 CLI_KEYS = frozenset({RAY_ENTRY_KEY})
 #: constructor arguments ``ExperimentManager`` passes from its own flags (an entry must not set them)
@@ -183,7 +183,7 @@ def algorithm_class(algo: str) -> type[BaseAlgorithm]:
 
 # --- hyperparameter files -------------------------------------------------------------------------------------------
 #: the folder of the packaged hyperparameter files (``bppo.yml``, ``bdq.yml``, ``ppo.yml``, ``a2c.yml``)
-HYPERPARAMS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "hyperparams")
+HYPERPARAMS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "hyperparams")
 
 
 def default_hyperparams_file(algo: str) -> str | None:

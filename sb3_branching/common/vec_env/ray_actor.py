@@ -1,7 +1,7 @@
 """
-The actor side of :class:`~sb3_branching.common.ray_vec_env.RayVecEnv`: :class:`EnvHost` holds the envs of one Ray
+The actor side of :class:`~sb3_branching.common.vec_env.ray_vec_env.RayVecEnv`: :class:`EnvHost` holds the envs of one Ray
 actor and steps them together, their observations stacked into arrays, and serves the learner's commands over a
-channel (:mod:`sb3_branching.common.ray_channels`). Also the helpers both sides use on observations.
+channel (:mod:`sb3_branching.common.vec_env.ray_channels`). Also the helpers both sides use on observations.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_branching.common.ray_channels import ENV_ERROR, HANDSHAKE_TIMEOUT, OK, authenticated, describe
+from sb3_branching.common.vec_env.ray_channels import ENV_ERROR, HANDSHAKE_TIMEOUT, OK, authenticated, describe
 
 __all__ = ["COMMANDS", "EnvHost", "NotSentError", "ObservationShapeError", "combine", "shape_mismatch", "take"]
 

@@ -1,5 +1,5 @@
 """
-What :class:`~sb3_branching.common.ray_vec_env.RayVecEnv` needs of Ray before its first actor: its arguments
+What :class:`~sb3_branching.common.vec_env.ray_vec_env.RayVecEnv` needs of Ray before its first actor: its arguments
 checked (the actor options by Ray's own rules), Ray installed, a cluster answering at the address within a deadline
 (``ray.init`` itself retries a refused or silent address for many minutes), and the connection RayVecEnvs opened
 themselves.

@@ -4,7 +4,7 @@ evaluation envs with.
 
 rl-zoo3's own ``--vec-env`` knows SB3's ``dummy`` and ``subproc``; here ``subproc`` is
 :class:`sb3_branching.common.vec_env.SubprocVecEnv` (its ``close()`` survives dead workers) and ``ray`` is
-:class:`~sb3_branching.common.ray_vec_env.RayVecEnv` (envs in Ray actors, on a cluster). The class reaches rl-zoo3
+:class:`~sb3_branching.common.vec_env.ray_vec_env.RayVecEnv` (envs in Ray actors, on a cluster). The class reaches rl-zoo3
 through ``ExperimentManager.default_vec_env_cls``, the class attribute rl-zoo3 reads for custom VecEnv classes (its
 ``train`` and ``enjoy`` both honour it); :func:`zoo_vec_env` sets it for one run and restores it.
 
@@ -27,10 +27,10 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_branching.common.ray_runtime import check_reachable, require_ray
-from sb3_branching.common.ray_vec_env import RayVecEnv, check_arguments
 from sb3_branching.common.vec_env import SubprocVecEnv
-from sb3_branching.zoo import RAY_ENTRY_KEY, CLIError, parse_literal
+from sb3_branching.common.vec_env.ray_runtime import check_reachable, require_ray
+from sb3_branching.common.vec_env.ray_vec_env import RayVecEnv, check_arguments
+from sb3_branching.zoo.registry import RAY_ENTRY_KEY, CLIError, parse_literal
 
 __all__ = [
     "RAY_ENTRY_KEY",

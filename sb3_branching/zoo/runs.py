@@ -22,7 +22,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from sb3_branching.common.checkpoints import STATE_FILE, CheckpointError, check_checkpoint_files, read_checkpoint
 from sb3_branching.common.run_folder import RunFileError, load_zoo_yaml
 from sb3_branching.common.save_util import ModelLoadError
-from sb3_branching.zoo import (
+from sb3_branching.zoo.registry import (
     CLIError,
     algorithm_class,
     check_env_id,

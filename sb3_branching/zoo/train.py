@@ -1,8 +1,8 @@
 """
 ``python -m sb3_branching train``: rl-zoo3's ``train`` with this package's algorithms, its hyperparameter entries
-checked before anything is created, ``--variant``/``--demos``, the VecEnv flags (:mod:`sb3_branching.zoo_vec_env`),
-``--checkpoint-every``/``--resume`` and the run's ``progress.csv`` (:mod:`sb3_branching.zoo_resume`). The command
-line is described in :mod:`sb3_branching.cli`.
+checked before anything is created, ``--variant``/``--demos``, the VecEnv flags (:mod:`sb3_branching.zoo.vec_env`),
+``--checkpoint-every``/``--resume`` and the run's ``progress.csv`` (:mod:`sb3_branching.zoo.resume`). The command
+line is described in :mod:`sb3_branching.zoo.cli`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import yaml
 
 from sb3_branching.common.run_folder import unlock_run_folder
-from sb3_branching.zoo import (
+from sb3_branching.zoo.registry import (
     CLIError,
     algorithm_class,
     check_env_id,
@@ -30,7 +30,7 @@ from sb3_branching.zoo import (
     register_algorithms,
     resolve_hyperparams,
 )
-from sb3_branching.zoo_resume import (
+from sb3_branching.zoo.resume import (
     CheckpointPlan,
     claim_run_folder,
     finish_run,
@@ -41,7 +41,7 @@ from sb3_branching.zoo_resume import (
     zoo_checkpoints,
     zoo_progress_log,
 )
-from sb3_branching.zoo_vec_env import (
+from sb3_branching.zoo.vec_env import (
     RAY_ENTRY_KEY,
     VecEnvChoice,
     add_vec_env_flags,
@@ -223,7 +223,7 @@ def _resume(run_dir: str) -> None:
 def train(argv: Sequence[str] | None = None) -> None:
     """
     ``python -m sb3_branching train --algo ALGO --env ID [rl-zoo3 train flags] [--variant NAME] [--demos DIR]
-    [--checkpoint-every N]``, or ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo_resume`).
+    [--checkpoint-every N]``, or ``python -m sb3_branching train --resume RUN_DIR`` (:mod:`sb3_branching.zoo.resume`).
 
     :param argv: the arguments after ``train`` (default: ``sys.argv[2:]``)
     :raises CLIError: for a bad flag value, a missing hyperparameter entry, an unknown hyperparameter or callback
