@@ -92,18 +92,29 @@ class Measurement:
 
 class _PhaseTimer:
     """
-    Accumulates the wall time of a model's ``collect_rollouts`` and ``train`` and of its VecEnv's ``step_async`` +
-    ``step_wait`` (patched on the instances).
+    Accumulates the wall time of a model's ``collect_rollouts`` and ``train``, of its VecEnv's ``step_async`` +
+    ``step_wait``, and (on-policy models) of the rollout buffer's ``add`` and ``compute_returns_and_advantage``
+    (BPPO's segmented GAE) and of the update's forward passes (``evaluate_actions`` / ``evaluate_branches``) and
+    optimizer steps (patched on the instances).
     """
 
     def __init__(self, model: BaseAlgorithm):
-        self.times = {"collect_rollouts": 0.0, "train": 0.0, "env": 0.0}
+        self.times = dict.fromkeys(("collect_rollouts", "train", "env", "buffer", "forward", "step"), 0.0)
         for name in ("collect_rollouts", "train"):
             setattr(model, name, self._timed(name, getattr(model, name)))
         env = model.get_env()
         assert env is not None
         for name in ("step_async", "step_wait"):
             setattr(env, name, self._timed("env", getattr(env, name)))
+        buffer = getattr(model, "rollout_buffer", None)
+        if buffer is not None:
+            for name in ("add", "compute_returns_and_advantage"):
+                setattr(buffer, name, self._timed("buffer", getattr(buffer, name)))
+            for name in ("evaluate_actions", "evaluate_branches"):
+                if hasattr(model.policy, name):
+                    setattr(model.policy, name, self._timed("forward", getattr(model.policy, name)))
+            optimizer = model.policy.optimizer
+            optimizer.step = self._timed("step", optimizer.step)  # type: ignore[method-assign]
 
     def _timed(self, phase: str, method: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -116,9 +127,21 @@ class _PhaseTimer:
         return wrapper
 
     def shares(self, wall: float) -> dict[str, float]:
-        """Env, inference (collecting minus env) and update time as fractions of ``wall``."""
+        """
+        Fractions of ``wall``: env; inference (collecting minus env and buffer: the policy's forward passes and SB3's
+        bookkeeping); buffer (add and advantages); update (train), split into its forward passes, its optimizer
+        steps and the rest (backward passes, gradient clipping, the loss arithmetic, logging).
+        """
         t = self.times
-        return {"env": t["env"] / wall, "inference": (t["collect_rollouts"] - t["env"]) / wall, "update": t["train"] / wall}
+        return {
+            "env": t["env"] / wall,
+            "inference": (t["collect_rollouts"] - t["env"] - t["buffer"]) / wall,
+            "buffer": t["buffer"] / wall,
+            "update": t["train"] / wall,
+            "forward": t["forward"] / wall,
+            "step": t["step"] / wall,
+            "backward": (t["train"] - t["forward"] - t["step"]) / wall,
+        }
 
 
 def measure(configs: list[Config], steps: int, repeats: int) -> dict[str, Measurement]:
@@ -159,15 +182,19 @@ def print_table(title: str, results: dict[str, Measurement], reference: str, env
     ref = results[reference].rate
     print(f"\n## {title}")
     header = f"{'configuration':50s} {'params':>10s} {'steps/s':>8s} {'runs':>16s} {'ratio':>6s} {'of env':>7s}"
-    print(header + f" {'env':>5s} {'infer':>6s} {'update':>6s}")
+    print(header + f" {'env':>5s} {'infer':>6s} {'buffer':>6s} {'update':>6s} {'fwd':>5s} {'bwd':>5s} {'step':>5s}")
     for name, m in results.items():
         runs = ", ".join(f"{v:.0f}" for v in m.rates)
-        split = f"{m.share('env'):>5.0%} {m.share('inference'):>6.0%} {m.share('update'):>6.0%}"
+        phases = ("env", "inference", "buffer", "update", "forward", "backward", "step")
+        widths = (5, 6, 6, 6, 5, 5, 5)
+        split = " ".join(f"{m.share(phase):>{width}.0%}" for phase, width in zip(phases, widths))
         figures = f"{m.rate:>8.0f} {runs:>16s} {m.rate / ref:>6.2f} {m.rate / env_rate:>7.1%}"
         print(f"{name:50s} {m.n_params:>10,d} {figures} {split}")
     print(f"ratio: against '{reference}' of this run ({target}); of env: against the env-only steps/s of one core;")
-    print("env / infer / update: shares of learn() time in VecEnv.step, in the rest of collect_rollouts (forward passes,")
-    print("buffer), in train (the rest: setup and logging)")
+    print("shares of learn() time: env = VecEnv.step; infer = the rest of collect_rollouts but the buffer (the policy's")
+    print("forward passes, SB3's bookkeeping); buffer = rollout buffer add + advantages (GAE); update = train, split into")
+    print("fwd = its forward passes (evaluate_actions/branches), step = optimizer steps, bwd = the rest (backward passes,")
+    print("gradient clipping, loss arithmetic, logging); off-policy rows: buffer, fwd and step are not split out (0%)")
 
 
 # --- (a) the default network against stock PPO ------------------------------------------------------------------------
@@ -181,6 +208,11 @@ def network_configs(task: str, thesis_network: bool) -> list[Config]:
         Config("stock PPO relaxed, SB3 default (reference)", lambda: PPO(stock_policy, make_env(task, True), **kwargs)),
         Config("stock PPO + BranchingPolicy (default)", lambda: PPO(BranchingPolicy, make_env(task), **kwargs)),
         Config("BPPO (default)", lambda: BPPO("MultiInputPolicy", make_env(task), **kwargs)),
+        # one clip of the summed gradient (SB3's): the cost of BPPO without the per-term clip's second backward pass
+        Config(
+            "BPPO (default), grad_clip='total'",
+            lambda: BPPO("MultiInputPolicy", make_env(task), grad_clip="total", **kwargs),
+        ),
     ]
     if thesis_network and task != "vector":
         # the thesis network beside a stock PPO of its size: 3200 features, value 3200 -> 128, heads 3200 -> 128 each

@@ -5,6 +5,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -12,7 +13,7 @@ from toy_helpers import evaluated_return, make_toy, random_return
 
 from sb3_branching import BPPO, BranchingPolicy, HybridActionWrapper, HybridBox
 from sb3_branching.bppo.bppo import clipped_surrogate_loss
-from sb3_branching.bppo.buffers import BranchDictRolloutBuffer, BranchRolloutBuffer, segmented_gae
+from sb3_branching.bppo.buffers import BranchDictRolloutBuffer, BranchRolloutBuffer, _BranchBufferMixin, segmented_gae
 from sb3_branching.envs.toy import HybridTargetEnv
 
 # --- per-branch loss (eq. 4.2.5) ------------------------------------------------------------------------------
@@ -182,13 +183,51 @@ def test_bppo_with_two_envs_keeps_each_envs_log_probabilities_and_segments():
     model._last_obs = venv.reset()
     buffer.reset()
     model.collect_rollouts(model.env, model._init_callback(None), buffer, n_rollout_steps=16)
+    assert buffer.n_recorded == 16  # every step's per-branch log-probabilities recorded as the rollout drew it
+    recorded = buffer.old_branch_log_prob.copy()
+    np.testing.assert_allclose(recorded.sum(axis=2), buffer.log_probs, rtol=1e-5, atol=1e-5)
     buffer.store_old_branch_log_prob(model.policy, chunk_size=5)  # chunks that cut across steps
+    np.testing.assert_allclose(buffer.old_branch_log_prob, recorded, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(buffer.old_branch_log_prob.sum(axis=2), buffer.log_probs, rtol=1e-5, atol=1e-5)
     with th.no_grad():
         obs = th.as_tensor(buffer.observations[7, 1][None])
         _, branch_lp, _ = model.policy.evaluate_branches(obs, th.as_tensor(buffer.actions[7, 1][None]))
     np.testing.assert_allclose(buffer.old_branch_log_prob[7, 1], branch_lp[0].numpy(), rtol=1e-5, atol=1e-6)
     venv.close()
+
+
+class _ForwardInOnStep(BaseCallback):
+    """Runs the policy's forward pass on the current observations at every step (between the rollout's own forward
+    pass and the buffer's add)."""
+
+    def _on_step(self) -> bool:
+        with th.no_grad():
+            self.model.policy(self.model.policy.obs_to_tensor(self.model._last_obs)[0])
+        return True
+
+
+def test_the_update_uses_the_recorded_branch_log_probabilities_and_recomputes_what_was_not_recorded(monkeypatch):
+    recomputed = []
+    original = _BranchBufferMixin.store_old_branch_log_prob
+
+    def counted(self, policy, chunk_size=1024):
+        recomputed.append(self.n_recorded)
+        original(self, policy, chunk_size)
+
+    monkeypatch.setattr(_BranchBufferMixin, "store_old_branch_log_prob", counted)
+    model = BPPO("MlpPolicy", make_toy(), n_steps=32, batch_size=32, n_epochs=1, seed=0).learn(64)
+    assert recomputed == [] and model.rollout_buffer.n_recorded == 32  # no second forward pass over the rollout
+    assert model.policy.branch_log_prob_sink is None  # and the policy is left as it was
+    # a callback's own forward pass between the rollout's and add(): that step is not recorded, so the update
+    # evaluates the log-probabilities again, and they are the collecting policy's
+    model = BPPO("MlpPolicy", make_toy(), n_steps=32, batch_size=32, n_epochs=1, seed=0)
+    model.learn(32, callback=_ForwardInOnStep())
+    assert recomputed == [0]
+    buffer = model.rollout_buffer
+    model.collect_rollouts(model.env, model._init_callback(_ForwardInOnStep()), buffer, 32)
+    assert buffer.n_recorded == 0
+    buffer.store_old_branch_log_prob(model.policy)
+    np.testing.assert_allclose(buffer.old_branch_log_prob.sum(axis=2), buffer.log_probs, rtol=1e-5, atol=1e-5)
 
 
 def test_segment_length_must_divide_n_steps():

@@ -197,7 +197,10 @@ def test_bppo_samples_only_valid_choices_and_updates_with_the_masks_it_acted_und
     assert buffer.action_masks is not None and not buffer.action_masks.all()  # some choices were masked
     # the old log-probabilities the update's ratios use are the masked ones of the rollout (a fresh rollout, no update)
     model.collect_rollouts(model.env, model._init_callback(None), buffer, 256)
+    assert buffer.n_recorded == 256  # recorded as the rollout drew the actions, under its masks
+    recorded = buffer.old_branch_log_prob.copy()
     buffer.store_old_branch_log_prob(model.policy)
+    np.testing.assert_allclose(buffer.old_branch_log_prob, recorded, atol=1e-4)
     np.testing.assert_allclose(buffer.old_branch_log_prob.sum(axis=-1), buffer.log_probs, atol=1e-4)
     obs, _ = env.reset(seed=1)
     action, _ = model.predict(obs, action_masks=np.array([True, False] * 3), deterministic=True)

@@ -367,6 +367,25 @@ def test_the_rollout_log_probability_equals_the_masked_evaluation(deterministic)
     assert set(actions[:, 0].tolist()) <= {0.0, 1.0, 2.0}
 
 
+@pytest.mark.parametrize("bindings", [{1: (0, 0), 2: (0, 1), 3: (0, 2)}, {}])
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_the_rollout_branch_log_probabilities_equal_the_evaluation(bindings, deterministic):
+    th.manual_seed(0)
+    dist = HybridDistribution([3], 3, fixed_std=0.3, bindings=bindings)
+    dist.proba_distribution(th.randn(64, 6))
+    actions, branch_log_prob = dist.sample_and_branch_log_prob(deterministic)
+    th.testing.assert_close(branch_log_prob, dist.branch_log_prob(actions))
+    if bindings:  # a parameter of an option not taken counts 0
+        for option in range(3):
+            assert th.all(branch_log_prob[actions[:, 0] != option, 1 + option] == 0)
+    th.manual_seed(1)
+    joint_actions, joint = dist.sample_and_log_prob(deterministic)
+    th.manual_seed(1)
+    same_actions, per_branch = dist.sample_and_branch_log_prob(deterministic)
+    th.testing.assert_close(same_actions, joint_actions)  # the same draws from the same noise
+    th.testing.assert_close(per_branch.sum(dim=1), joint)
+
+
 def test_a_branching_policy_reads_the_bindings_of_its_action_space():
     env = HybridActionWrapper(ActionSpaceEnv(PLATFORM))
     model = PPO(BranchingPolicy, env, n_steps=16, batch_size=16, seed=0)
@@ -422,6 +441,21 @@ def test_bdq_masks_the_td_loss_and_priority_of_the_parameters_of_options_not_tak
     per_branch = th.where(active, (q_taken - targets) ** 2, th.zeros(()))
     weights = getattr(batch, "weights", None)  # prioritized replay's importance weights, if any
     th.testing.assert_close(out.loss, (per_branch if weights is None else per_branch * weights).mean())
+
+
+def test_bppo_records_the_bound_branch_log_probabilities_of_its_rollout():
+    model = BPPO("MlpPolicy", HybridActionWrapper(ParameterisedTargetEnv()), n_steps=64, batch_size=64, seed=0)
+    model.learn(64)
+    buffer = model.rollout_buffer
+    buffer.reset()
+    model.collect_rollouts(model.env, model._init_callback(None), buffer, 64)
+    assert buffer.n_recorded == 64
+    recorded = buffer.old_branch_log_prob.copy()
+    options = buffer.actions[:, 0, 0]
+    for option in range(3):  # the parameters of the options not taken count 0
+        assert (options != option).any() and np.all(recorded[options != option, 0, 1 + option] == 0)
+    buffer.store_old_branch_log_prob(model.policy)
+    np.testing.assert_allclose(buffer.old_branch_log_prob, recorded, rtol=1e-5, atol=1e-5)
 
 
 # --- training, saving and loading -------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
@@ -18,6 +19,7 @@ from stable_baselines3.common.utils import configure_logger, explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from sb3_branching.bppo.branch_log_prob import record_branch_log_prob
 from sb3_branching.bppo.buffers import (
     BranchDictRolloutBuffer,
     BranchRolloutBuffer,
@@ -257,16 +259,20 @@ class BPPO(AtomicSaveMixin, PPO):
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
         """
-        SB3's rollout; when the env has ``action_masks()`` (and ``use_masking``), every step is drawn under the
-        env's masks and stored with them (:func:`~sb3_branching.bppo.masking.rollout_masks`).
+        SB3's rollout, which records each step's per-branch log-probabilities as it draws the actions
+        (:func:`~sb3_branching.bppo.branch_log_prob.record_branch_log_prob`); when the env has ``action_masks()``
+        (and ``use_masking``), every step is drawn under the env's masks and stored with them
+        (:func:`~sb3_branching.bppo.masking.rollout_masks`).
         """
         assert isinstance(rollout_buffer, _BranchBufferMixin)
         n = n_choices(self.action_space)
         masking = self.use_masking and n > 0 and masks_supported(env)
         rollout_buffer.mask_dims = n if masking else 0
-        if not masking:
-            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        with rollout_masks(self.policy, env, rollout_buffer, n):
+        with contextlib.ExitStack() as stack:
+            if self.branch_loss in ("mean", "sum"):
+                stack.enter_context(record_branch_log_prob(self.policy, rollout_buffer))
+            if masking:
+                stack.enter_context(rollout_masks(self.policy, env, rollout_buffer, n))
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def predict(  # SB3's signature, and sb3-contrib's action_masks
@@ -479,7 +485,7 @@ class BPPO(AtomicSaveMixin, PPO):
         if self.clip_range_vf is not None:
             clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
         if self.branch_loss in ("mean", "sum"):
-            self.rollout_buffer.store_old_branch_log_prob(self.policy)
+            self.rollout_buffer.ensure_old_branch_log_prob(self.policy)
 
         entropy_losses, pg_losses, value_losses, clip_fractions, branch_clip_fractions = [], [], [], [], []
         grad_norms: list[tuple[float, float]] = []

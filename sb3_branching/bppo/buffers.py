@@ -92,6 +92,10 @@ class _BranchBufferMixin(RolloutBuffer):
     action_masks: np.ndarray | None
     pending_masks: np.ndarray | None = None
     """The masks of the step the next :meth:`add` stores (set while BPPO collects a rollout with masks)."""
+    pending_branch_log_prob: tuple[th.Tensor, th.Tensor] | None = None
+    """The per-branch and the joint log-probabilities of the actions the policy drew last (set while BPPO collects a
+    rollout, :func:`~sb3_branching.bppo.branch_log_prob.record_branch_log_prob`): :meth:`add` stores the per-branch
+    ones when it is given that joint tensor."""
 
     def __init__(self, *args: Any, segment_length: int | None = None, n_branches: int = 1, mask_dims: int = 0, **kwargs: Any):
         self.segment_length = segment_length
@@ -104,6 +108,8 @@ class _BranchBufferMixin(RolloutBuffer):
         self.old_branch_log_prob = np.zeros((self.buffer_size, self.n_envs, self.n_branches), dtype=np.float32)
         self.action_masks = np.ones((self.buffer_size, self.n_envs, self.mask_dims), dtype=bool) if self.mask_dims else None
         self.pending_masks = None
+        self.pending_branch_log_prob = None
+        self.n_recorded = 0  # steps whose old_branch_log_prob add() stored from the rollout's forward pass
 
     def add(
         self,
@@ -129,6 +135,11 @@ class _BranchBufferMixin(RolloutBuffer):
             )
         if self.action_masks is not None:
             self.action_masks[self.pos] = True if self.pending_masks is None else self.pending_masks
+        pending = self.pending_branch_log_prob
+        if pending is not None and pending[1] is log_prob:  # the forward pass that drew this step's actions
+            self.old_branch_log_prob[self.pos] = pending[0].cpu().numpy()
+            self.n_recorded += 1
+        self.pending_branch_log_prob = None
         super().add(obs, action, reward, episode_start, value, log_prob)
 
     def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray) -> None:
@@ -150,10 +161,21 @@ class _BranchBufferMixin(RolloutBuffer):
             return {k: self.to_torch(v.reshape(-1, *v.shape[2:])[start:end]) for k, v in obs.items()}
         return self.to_torch(obs.reshape(-1, *obs.shape[2:])[start:end])
 
+    def ensure_old_branch_log_prob(self, policy: Any) -> None:
+        """
+        The per-branch log-probabilities of the stored actions: as the rollout recorded them when it recorded every
+        step (:func:`~sb3_branching.bppo.branch_log_prob.record_branch_log_prob`), else evaluated under ``policy``
+        (:meth:`store_old_branch_log_prob`). Call once per rollout, before :meth:`get`.
+
+        :param policy: the policy that collected the rollout, before any update
+        """
+        if self.n_recorded != self.buffer_size:
+            self.store_old_branch_log_prob(policy)
+
     def store_old_branch_log_prob(self, policy: Any, chunk_size: int = 1024) -> None:
         """
         Evaluate the per-branch log-probabilities of the stored actions under ``policy`` (the policy that collected
-        them, before any update). Call once per rollout, before :meth:`get`.
+        them, before any update): one more forward pass over the rollout. Call once per rollout, before :meth:`get`.
         """
         if self.generator_ready:
             raise RuntimeError("store_old_branch_log_prob must be called before the buffer is flattened by get()")

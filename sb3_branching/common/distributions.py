@@ -407,6 +407,15 @@ class HybridDistribution(Distribution):
 
     def _sample_bound(self, deterministic: bool) -> tuple[th.Tensor, th.Tensor]:
         """:meth:`sample_and_log_prob` with bound branches: per-branch terms, masked by the drawn choices."""
+        actions, per_branch = self.sample_and_branch_log_prob(deterministic)
+        return actions, per_branch.sum(dim=1)
+
+    def sample_and_branch_log_prob(self, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :meth:`sample_and_log_prob` with the log-probability of each branch, ``(batch, n_branches)``, instead of
+        their sum (BPPO's rollout records them for eq. 4.2.5's per-branch ratios). A bound branch's term is 0 where
+        its choice was not drawn.
+        """
         columns: list[th.Tensor] = []
         parts: list[th.Tensor] = []
         if self.n_discrete:
@@ -425,12 +434,13 @@ class HybridDistribution(Distribution):
                 parts.append(self.mean + self.std * eps)
                 columns.append(-0.5 * eps**2 - (self.log_std + _LOG_SQRT_2PI))
         per_branch = columns[0] if len(columns) == 1 else th.cat(columns, dim=1)
-        active = branch_activity(parts[0], self.bindings, self.n_branches)
-        log_prob = th.where(active, per_branch, per_branch.new_zeros(())).sum(dim=1)
+        if self.bindings:
+            active = branch_activity(parts[0], self.bindings, self.n_branches)
+            per_branch = th.where(active, per_branch, per_branch.new_zeros(()))
         if self.integer_actions:
-            return parts[0], log_prob
+            return parts[0], per_branch
         actions = parts[0].float() if len(parts) == 1 else th.cat([parts[0].float(), parts[1]], dim=1)
-        return actions, log_prob
+        return actions, per_branch
 
     def sample(self) -> th.Tensor:
         return self.sample_and_log_prob(deterministic=False)[0]

@@ -93,6 +93,9 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
     action_net: BranchHeads
     #: set while BPPO collects a rollout from an env with masks: what ``forward`` calls for them when given none
     rollout_masks: Callable[[], th.Tensor] | None = None
+    #: set while BPPO collects a rollout: ``forward`` hands it the per-branch log-probabilities ``(batch, n_branches)``
+    #: of the actions it draws and their sum, the joint log-probability tensor it returns
+    branch_log_prob_sink: Callable[[th.Tensor, th.Tensor], None] | None = None
 
     def __init__(
         self,
@@ -300,7 +303,13 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
         if action_masks is None and self.rollout_masks is not None:
             action_masks = self.rollout_masks()
         params, values = self._outputs(obs)
-        actions, log_prob = self._distribution(params, action_masks).sample_and_log_prob(deterministic)
+        distribution = self._distribution(params, action_masks)
+        if self.branch_log_prob_sink is None:
+            actions, log_prob = distribution.sample_and_log_prob(deterministic)
+        else:
+            actions, branch_log_prob = distribution.sample_and_branch_log_prob(deterministic)
+            log_prob = branch_log_prob.sum(dim=1)
+            self.branch_log_prob_sink(branch_log_prob, log_prob)
         return actions.reshape((-1, *self.action_space.shape)), values, log_prob  # type: ignore[misc,return-value]
 
     def evaluate_actions(
