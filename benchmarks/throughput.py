@@ -20,6 +20,7 @@ its ``learn(steps)`` calls (construction, and the start of a ``SubprocVecEnv``, 
     OMP_NUM_THREADS=1 python benchmarks/throughput.py                       # (a), (b), (c) on DoomNavigateDense-v0
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --quick               # one short repeat of each (~2 minutes)
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts a --tasks pixels vector doom-navigate doom-attack
+    OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts a --tasks vector doom-navigate --repeats 5 --bc
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts b --n-envs 4 8 --vec-envs dummy --steps 4096
 """
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -35,11 +37,23 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sb3_branching  # noqa: F401  (registers the env ids)
-from sb3_branching import BDQ, BPPO, BranchingPolicy, ContinuousRelaxation, DiscretizeActions, HybridActionWrapper
+from sb3_branching import (
+    BDQ,
+    BPPO,
+    BranchingPolicy,
+    ContinuousRelaxation,
+    DiscretizeActions,
+    HybridActionWrapper,
+    InterleavedBC,
+    load_demonstrations,
+    record_demonstrations,
+)
+from sb3_branching.common.demonstrations import Demonstrations
 from sb3_branching.common.torch_layers import BranchingCombinedExtractor
 from sb3_branching.envs.toy import HybridTargetEnv
 
@@ -72,6 +86,7 @@ class Config:
     name: str
     build: Callable[[], BaseAlgorithm]
     threads: int = 1
+    callback: Callable[[], BaseCallback] | None = None
 
 
 @dataclass
@@ -98,8 +113,10 @@ class _PhaseTimer:
     optimizer steps (patched on the instances).
     """
 
-    def __init__(self, model: BaseAlgorithm):
-        self.times = dict.fromkeys(("collect_rollouts", "train", "env", "buffer", "forward", "step"), 0.0)
+    def __init__(self, model: BaseAlgorithm, callback: BaseCallback | None = None):
+        self.times = dict.fromkeys(("collect_rollouts", "train", "env", "buffer", "forward", "step", "bc"), 0.0)
+        if callback is not None and hasattr(callback, "run_phase"):  # InterleavedBC: its phases, at rollout starts
+            setattr(callback, "run_phase", self._timed("bc", callback.run_phase))  # noqa: B010
         for name in ("collect_rollouts", "train"):
             setattr(model, name, self._timed(name, getattr(model, name)))
         env = model.get_env()
@@ -128,19 +145,21 @@ class _PhaseTimer:
 
     def shares(self, wall: float) -> dict[str, float]:
         """
-        Fractions of ``wall``: env; inference (collecting minus env and buffer: the policy's forward passes and SB3's
-        bookkeeping); buffer (add and advantages); update (train), split into its forward passes, its optimizer
-        steps and the rest (backward passes, gradient clipping, the loss arithmetic, logging).
+        Fractions of ``wall``: env; inference (collecting minus env, buffer and BC: the policy's forward passes and
+        SB3's bookkeeping); buffer (add and advantages); update (train), split into its forward passes, its optimizer
+        steps and the rest (backward passes, gradient clipping, the loss arithmetic, logging); bc (InterleavedBC's
+        phases, which run at the start of a rollout).
         """
         t = self.times
         return {
             "env": t["env"] / wall,
-            "inference": (t["collect_rollouts"] - t["env"] - t["buffer"]) / wall,
+            "inference": (t["collect_rollouts"] - t["env"] - t["buffer"] - t["bc"]) / wall,
             "buffer": t["buffer"] / wall,
             "update": t["train"] / wall,
             "forward": t["forward"] / wall,
             "step": t["step"] / wall,
             "backward": (t["train"] - t["forward"] - t["step"]) / wall,
+            "bc": t["bc"] / wall,
         }
 
 
@@ -151,9 +170,10 @@ def measure(configs: list[Config], steps: int, repeats: int) -> dict[str, Measur
         for config in configs:
             model = config.build()
             th.set_num_threads(config.threads)
-            timer = _PhaseTimer(model)
+            callback = None if config.callback is None else config.callback()
+            timer = _PhaseTimer(model, callback)
             start = time.perf_counter()
-            model.learn(steps)
+            model.learn(steps, callback=callback)
             wall = time.perf_counter() - start
             result = results[config.name]
             result.rates.append(model.num_timesteps / wall)  # learn() finishes its last rollout
@@ -182,11 +202,11 @@ def print_table(title: str, results: dict[str, Measurement], reference: str, env
     ref = results[reference].rate
     print(f"\n## {title}")
     header = f"{'configuration':50s} {'params':>10s} {'steps/s':>8s} {'runs':>16s} {'ratio':>6s} {'of env':>7s}"
-    print(header + f" {'env':>5s} {'infer':>6s} {'buffer':>6s} {'update':>6s} {'fwd':>5s} {'bwd':>5s} {'step':>5s}")
+    print(header + f" {'env':>5s} {'infer':>6s} {'buffer':>6s} {'update':>6s} {'fwd':>5s} {'bwd':>5s} {'step':>5s} {'bc':>5s}")
     for name, m in results.items():
         runs = ", ".join(f"{v:.0f}" for v in m.rates)
-        phases = ("env", "inference", "buffer", "update", "forward", "backward", "step")
-        widths = (5, 6, 6, 6, 5, 5, 5)
+        phases = ("env", "inference", "buffer", "update", "forward", "backward", "step", "bc")
+        widths = (5, 6, 6, 6, 5, 5, 5, 5)
         split = " ".join(f"{m.share(phase):>{width}.0%}" for phase, width in zip(phases, widths))
         figures = f"{m.rate:>8.0f} {runs:>16s} {m.rate / ref:>6.2f} {m.rate / env_rate:>7.1%}"
         print(f"{name:50s} {m.n_params:>10,d} {figures} {split}")
@@ -194,11 +214,34 @@ def print_table(title: str, results: dict[str, Measurement], reference: str, env
     print("shares of learn() time: env = VecEnv.step; infer = the rest of collect_rollouts but the buffer (the policy's")
     print("forward passes, SB3's bookkeeping); buffer = rollout buffer add + advantages (GAE); update = train, split into")
     print("fwd = its forward passes (evaluate_actions/branches), step = optimizer steps, bwd = the rest (backward passes,")
-    print("gradient clipping, loss arithmetic, logging); off-policy rows: buffer, fwd and step are not split out (0%)")
+    print("gradient clipping, loss arithmetic, logging); bc = InterleavedBC's phases; off-policy rows: buffer, fwd and")
+    print("step are not split out (0%)")
 
 
 # --- (a) the default network against stock PPO ------------------------------------------------------------------------
-def network_configs(task: str, thesis_network: bool) -> list[Config]:
+def expert_demonstrations(task: str, episodes: int = 2) -> Demonstrations:
+    """``episodes`` episodes of the task's scripted expert, recorded and read back as BPPO_DEMO reads them."""
+    from sb3_branching.envs.vizdoom import DoomNavigateExpert
+
+    env = make_env(task)
+    with tempfile.TemporaryDirectory() as out:
+        record_demonstrations(env, DoomNavigateExpert(noise=0.0, seed=1234), episodes, out, "expert", seed=1234)
+        demonstrations = load_demonstrations(out, "expert", env=env)
+    env.close()
+    return demonstrations
+
+
+def bc_config(task: str, kwargs: dict[str, Any]) -> Config:
+    """BPPO with the thesis' interleaved BC phases (c = 2 episodes, m = 500 steps of batch 32) on expert demonstrations."""
+    demonstrations = expert_demonstrations(task)
+    return Config(
+        "BPPO (default) + InterleavedBC (c=2, m=500)",
+        lambda: BPPO("MultiInputPolicy", make_env(task), **kwargs),
+        callback=lambda: InterleavedBC(demonstrations, every_episodes=2, gradient_steps=500, batch_size=32),
+    )
+
+
+def network_configs(task: str, thesis_network: bool, bc: bool = False) -> list[Config]:
     """Stock PPO on the relaxation (reference), stock PPO + BranchingPolicy and BPPO, default network (+ thesis)."""
     kwargs: dict[str, Any] = dict(
         n_steps=ROLLOUT if task in DOOM_IDS else 512, batch_size=64, n_epochs=4, seed=0, device="cpu"
@@ -214,6 +257,8 @@ def network_configs(task: str, thesis_network: bool) -> list[Config]:
             lambda: BPPO("MultiInputPolicy", make_env(task), grad_clip="total", **kwargs),
         ),
     ]
+    if bc and task == "doom-navigate":
+        configs.append(bc_config(task, kwargs))
     if thesis_network and task != "vector":
         # the thesis network beside a stock PPO of its size: 3200 features, value 3200 -> 128, heads 3200 -> 128 each
         n_branches = make_env(task).action_space.shape[0]
@@ -301,6 +346,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help=f"one repeat of {ROLLOUT} steps (one rollout, one update)")
     parser.add_argument("--tasks", nargs="+", default=["doom-navigate"], choices=list(TASK_TITLES), help="tasks of (a)")
     parser.add_argument("--thesis-network", action="store_true", help="(a) also at the thesis network's size")
+    parser.add_argument("--bc", action="store_true", help="(a) doom-navigate: also BPPO with InterleavedBC phases")
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the fast configurations of (b)")
     parser.add_argument("--n-envs", nargs="+", type=int, default=[2, 4, 8], help="env counts of (b)")
     parser.add_argument("--vec-envs", nargs="+", default=["dummy", "subproc"], choices=list(VEC_ENVS), help="VecEnvs of (b)")
@@ -322,7 +368,7 @@ def main() -> None:
     if "a" in args.parts:
         th.set_num_threads(1)
         for task in args.tasks:
-            results = measure(network_configs(task, args.thesis_network), args.steps, args.repeats)
+            results = measure(network_configs(task, args.thesis_network, args.bc), args.steps, args.repeats)
             title = f"(a) {task}: {TASK_TITLES[task]}, 1 thread"
             print_table(title, results, "stock PPO relaxed, SB3 default (reference)", env_rates[task], "target >= 0.95")
     if "b" in args.parts:

@@ -39,9 +39,11 @@ def _summary(trained: pd.DataFrame, random: pd.DataFrame) -> tuple[str, str]:
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id of a hybrid-action env")
-    parser.add_argument("--timesteps", type=int, default=30_000, help="env steps to train")
+    parser.add_argument(
+        "--timesteps", type=int, default=61_440, help="env steps to train (60 rollouts of 1024 steps, ~3 minutes on 2 cores)"
+    )
     parser.add_argument("--out", default="logs/", help="output folder (Monitor csv, model zip)")
-    parser.add_argument("--n-envs", type=int, default=8, help="envs stepped together (batched inference)")
+    parser.add_argument("--n-envs", type=int, default=1, help="envs stepped together (batched inference)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--threads",
@@ -50,6 +52,12 @@ def main(argv: list[str] | None = None) -> str:
         help="torch threads (1: with another process busy on one of 2 cores, 2 threads ran 2x slower than 1)",
     )
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes of the trained agent and of random actions")
+    parser.add_argument(
+        "--eval-mode",
+        choices=["deterministic", "sampled"],
+        default="deterministic",
+        help="the trained agent's actions in the evaluation: drawn from the policy, or its modes",
+    )
     args = parser.parse_args(argv)
     for flag, value in (
         ("--timesteps", args.timesteps),
@@ -62,25 +70,27 @@ def main(argv: list[str] | None = None) -> str:
     th.set_num_threads(args.threads)
     run_dir = os.path.join(args.out, "bppo", args.env.split("/")[-1] + f"_{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    # the batched fast path: n_envs envs stepped together, one policy forward pass for all of them
+    # one game, as in the thesis' experiments (4.2.4: N = 128 processes simulated by T = 8 segments of its 1024 steps)
     env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, monitor_dir=run_dir, wrapper_class=HybridActionWrapper)
-    # thesis values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, T=8 segments, 1024 steps per update (the thesis' single
-    # env x 1024, here 8 batched envs). Not the thesis': batch 128 (thesis 32) and SB3's default network (thesis: its
-    # larger network, preset="thesis"), to fit a few minutes on a 2-core CPU; a learned std starting at 1 (thesis:
-    # fixed at 1 degree = 0.1; 2 seeds of 40,960 steps with it were not clearly ahead of random either); n_epochs=4
-    # and ent_coef=0.01 (the thesis gives none)
+    # the thesis' values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, batch 32, T = 8 segments of 1024 steps per update,
+    # the Gaussian std fixed at 1 degree (0.1). Not the thesis': SB3's default network (thesis: its larger network,
+    # preset="thesis"; ablation 4 of benchmarks/RESULTS.md: 3.4x faster per env step, and ahead of it per env step in
+    # the first 50k steps), so that the run fits a few minutes on a 2-core CPU; n_epochs=4 and ent_coef=0.01 (the thesis
+    # gives none); grad_clip="per_term" (BPPO's default, issue 30). The sb3_branching/hyperparams/bppo.yml entry
+    # "sb3_branching/DoomNavigateDense-v0:default-network".
     model = BPPO(
         "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy",
         env,
         branch_loss="mean",
         segment_length=8,
-        n_steps=max(1, 1024 // args.n_envs),
-        batch_size=128,
+        n_steps=max(8, 1024 // args.n_envs // 8 * 8),
+        batch_size=32,
         n_epochs=4,
         learning_rate=2.5e-4,
         gamma=0.99,
         clip_range=0.2,
         ent_coef=0.01,
+        policy_kwargs=dict(preset="sb3", fixed_std=0.1),
         seed=args.seed,
         verbose=1,
     )
@@ -90,7 +100,9 @@ def main(argv: list[str] | None = None) -> str:
     model.save(path)
     elapsed = time.time() - start
     eval_env = make_env(args.env)
-    trained = evaluate_episodes(model, eval_env, n_episodes=args.eval_episodes, deterministic=True)
+    trained = evaluate_episodes(
+        model, eval_env, n_episodes=args.eval_episodes, deterministic=args.eval_mode == "deterministic"
+    )
     eval_env.action_space.seed(args.seed)
     random = rollout_episodes(eval_env, lambda _: eval_env.action_space.sample(), args.eval_episodes, args.seed)
     eval_env.close()
