@@ -7,6 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecTransposeImage
 
 from sb3_branching.common.buffers import PrioritizedReplayBuffer, demonstration_layout
+from sb3_branching.common.buffers.samples import merge_gathered
 from sb3_branching.common.demonstrations import Demonstrations
 from sb3_branching.envs.toy import HybridTargetEnv
 
@@ -66,8 +67,24 @@ def test_demonstration_frames_are_stacked_and_transposed_as_the_vec_env_does():
     for i in range(n):
         for key in ("pov", "vector"):
             np.testing.assert_array_equal(samples.observations[key][rows[i]].numpy(), stacked[i][key], err_msg=f"{key} {i}")
-    # next observation of transition 1 is the stack of transition 2
-    np.testing.assert_array_equal(samples.next_observations["pov"][rows[1]].numpy(), stacked[2]["pov"])
+    # next observations: the following stack within an episode; at its end the stack moved on by the next frame
+    for i in (0, 1, 2, 4):
+        for key in ("pov", "vector"):
+            np.testing.assert_array_equal(samples.next_observations[key][rows[i]].numpy(), stacked[i + 1][key])
+    last_pov = np.concatenate([stacked[3]["pov"][3:], np.moveaxis(next_obs["pov"][3], -1, 0)])  # 3 channels a frame
+    np.testing.assert_array_equal(samples.next_observations["pov"][rows[3]].numpy(), last_pov)
+    last_vector = np.concatenate([stacked[3]["vector"][2:], next_obs["vector"][3]])  # 2 values a frame
+    np.testing.assert_array_equal(samples.next_observations["vector"][rows[3]].numpy(), last_vector)
+    assert samples.observations["pov"].is_contiguous() and samples.next_observations["pov"].is_contiguous()
+
+
+def test_merge_gathered_puts_each_row_in_its_place():
+    agent = {"obs": {"pov": np.array([[1], [2]], np.uint8)}, "rewards": np.array([0.5, 1.5], np.float32)}
+    demo = {"obs": {"pov": np.array([[3]], np.uint8)}, "rewards": np.array([2.5], np.float64)}
+    merged = merge_gathered([agent, demo], [np.array([0, 2]), np.array([1])])
+    np.testing.assert_array_equal(merged["obs"]["pov"], [[1], [3], [2]])
+    np.testing.assert_array_equal(merged["rewards"], [0.5, 2.5, 1.5])
+    assert merged["obs"]["pov"].dtype == np.uint8 and merged["rewards"].dtype == np.float64  # np.concatenate's dtypes
 
 
 def test_demonstration_layout_rules_by_hand():

@@ -153,25 +153,61 @@ class DemonstrationStorage:
         Observations (or next observations) of the transitions ``index`` in the buffer's layout: stacked ``k`` deep
         within their episode (zeros before its first frame, as VecFrameStack) and transposed where the space is.
         """
-        out: dict[str | None, np.ndarray] = {}
+        return self._observations(index, with_obs=not next_obs, with_next=next_obs)[int(next_obs)]
+
+    def _observations(
+        self, index: np.ndarray, with_obs: bool = True, with_next: bool = True
+    ) -> tuple[dict[str | None, np.ndarray], dict[str | None, np.ndarray]]:
+        """
+        Observations (``with_obs``) and next observations (``with_next``) of the transitions ``index``. A stacked key
+        builds the observation's stack once (one gather, one copy into the buffer's layout); the next observation's
+        stack is that stack shifted by one frame, with the next frame as its newest.
+        """
+        obs: dict[str | None, np.ndarray] = {}
+        next_obs: dict[str | None, np.ndarray] = {}
         for key, (k, transpose) in self.layout.items():
-            frames = self.obs[key]
             if k == 1:
-                value = (self.next_obs[key] if next_obs else frames)[index]
-            else:
-                ids = index[:, None] + np.arange(-k + 1, 1)
-                window = frames[np.maximum(ids, 0)]  # (batch, k, *frame)
-                pad = ids < self.episode_start[index][:, None]
-                if pad.any():
-                    window[pad] = 0
-                if next_obs:
-                    window = np.concatenate([window[:, 1:], self.next_obs[key][index][:, None]], axis=1)
-                window = np.moveaxis(window, 1, -2)  # (batch, ..., k, channels): VecFrameStack's order, oldest first
-                value = window.reshape(*window.shape[:-2], k * window.shape[-1])
-            if transpose:
-                value = np.ascontiguousarray(np.moveaxis(value, -1, 1))
-            out[key] = value
-        return out
+                if with_obs:
+                    obs[key] = self._layout(self.obs[key][index], transpose)
+                if with_next:
+                    next_obs[key] = self._layout(self.next_obs[key][index], transpose)
+                continue
+            ids = index[:, None] + np.arange(-k + 1, 1)
+            window = self.obs[key][np.maximum(ids, 0)]  # (batch, k, *frame)
+            pad = ids < self.episode_start[index][:, None]
+            if pad.any():
+                window[pad] = 0
+            stacks = self._stacked(window, transpose)
+            if with_obs:
+                obs[key] = stacks
+            if with_next:
+                newest = self._layout(self.next_obs[key][index], transpose)
+                axis = 1 if transpose else stacks.ndim - 1  # the stacking axis in the buffer's layout
+                c = newest.shape[axis]
+                shifted = np.empty_like(stacks)
+                before = (slice(None),) * axis
+                shifted[(*before, slice(0, (k - 1) * c))] = stacks[(*before, slice(c, None))]
+                shifted[(*before, slice((k - 1) * c, None))] = newest
+                next_obs[key] = shifted
+        return obs, next_obs
+
+    @staticmethod
+    def _layout(frames: np.ndarray, transpose: bool) -> np.ndarray:
+        """``(batch, *frame)`` single frames, channel-first (one copy) where the space is transposed."""
+        return np.ascontiguousarray(np.moveaxis(frames, -1, 1)) if transpose else frames
+
+    @staticmethod
+    def _stacked(window: np.ndarray, transpose: bool) -> np.ndarray:
+        """
+        ``(batch, k, *frame)`` -> the stacks, as VecFrameStack makes them (frames concatenated on the last axis, the
+        oldest first), then in VecTransposeImage's channel-first layout where ``transpose``: one copy either way.
+        """
+        k = window.shape[1]
+        if transpose:  # (batch, k, H, W, C) -> (batch, k, C, H, W) -> (batch, k * C, H, W)
+            stacked = np.ascontiguousarray(np.moveaxis(window, -1, 2))
+            return stacked.reshape(len(window), k * window.shape[-1], *window.shape[2:-1])
+        stacked = np.moveaxis(window, 1, -2)  # (batch, ..., k, channels)
+        return stacked.reshape(*stacked.shape[:-2], k * stacked.shape[-1])
 
     def gather(self, index: np.ndarray) -> dict[str, Any]:
         """
@@ -179,9 +215,10 @@ class DemonstrationStorage:
         ``next_obs``, ``actions``, ``rewards``, ``dones`` and, with ``n_step > 1``, ``n_rewards``, ``n_next_obs``,
         ``n_dones``, ``n_discounts``.
         """
+        obs, next_obs = self._observations(index)
         data: dict[str, Any] = {
-            "obs": self.observations(index),
-            "next_obs": self.observations(index, next_obs=True),
+            "obs": obs,
+            "next_obs": next_obs,
             "actions": self.actions[index],
             "rewards": self.rewards[index],
             "dones": self.dones[index].astype(np.float32),

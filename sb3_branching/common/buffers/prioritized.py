@@ -245,7 +245,8 @@ class PrioritizedReplayBuffer(ReplayStorage):
             if self.next_action_masks is not None:  # demonstrations carry no masks: every choice valid
                 ones = np.ones((demo_pos.size, self.next_action_masks.shape[-1]), dtype=bool)
                 parts[-1].update(next_masks=ones, **({"n_next_masks": ones} if "n_rewards" in parts[-1] else {}))
-        data = parts[0] if len(parts) == 1 else merge_gathered(parts, np.argsort(np.concatenate([agent_pos, demo_pos])))
+        positions = [rows for rows in (agent_pos, demo_pos) if rows.size]
+        data = parts[0] if len(parts) == 1 else merge_gathered(parts, positions)
         return to_samples(data, self.device, env, weights, leaves, is_demo=demo)
 
     # --- priorities ------------------------------------------------------------------------------------------------

@@ -56,14 +56,28 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     next_action_masks: th.Tensor | None = None
 
 
-def merge_gathered(parts: list[dict[str, Any]], order: np.ndarray) -> dict[str, Any]:
-    """Concatenate gathered batches (same keys) and reorder their rows by ``order``."""
+def merge_gathered(parts: list[dict[str, Any]], positions: list[np.ndarray]) -> dict[str, Any]:
+    """
+    Join gathered batches (same keys) into one: row ``i`` of part ``j`` goes to row ``positions[j][i]`` (each array
+    written once into its place, in ``np.concatenate``'s dtype).
+
+    :param parts: the gathered batches
+    :param positions: for each part, the rows of the joined batch its rows go to (together: each row once)
+    """
+    n = sum(len(p) for p in positions)
+
+    def merge(arrays: list[np.ndarray]) -> np.ndarray:
+        out = np.empty((n, *arrays[0].shape[1:]), dtype=np.result_type(*arrays))
+        for rows, array in zip(positions, arrays):
+            out[rows] = array
+        return out
+
     out: dict[str, Any] = {}
     for name, first in parts[0].items():
         if isinstance(first, dict):
-            out[name] = {key: np.concatenate([p[name][key] for p in parts])[order] for key in first}
+            out[name] = {key: merge([p[name][key] for p in parts]) for key in first}
         else:
-            out[name] = np.concatenate([p[name] for p in parts])[order]
+            out[name] = merge([p[name] for p in parts])
     return out
 
 
