@@ -173,6 +173,29 @@ def test_lazy_frames_detect_a_new_episode_without_done_and_reject_other_stackers
         PrioritizedReplayBuffer(10, spaces.Box(0, 255, (4, 3), np.uint8), spaces.Discrete(2), frame_stack=2)
 
 
+def test_lazy_frames_detect_a_restart_in_one_env_of_several():
+    space = spaces.Box(0, 255, (4, 2), np.uint8)  # 2 frames of shape (4, 1) on the last axis, 2 envs
+    buffer = PrioritizedReplayBuffer(10, space, spaces.Discrete(2), device="cpu", n_envs=2, frame_stack=2)
+    f = [np.full((4, 1), v, np.uint8) for v in range(1, 9)]
+    z = np.zeros((4, 1), np.uint8)
+
+    def s(*pairs):
+        return np.stack([np.concatenate(pair, axis=1) for pair in pairs])
+
+    info = [{}, {}]
+    buffer.add(s((z, f[0]), (z, f[4])), s((f[0], f[1]), (f[4], f[5])), np.zeros(2), np.zeros(2), np.zeros(2), info)
+    # env 0 continues, env 1 restarts without a done (every env compared)
+    buffer.add(s((f[0], f[1]), (z, f[6])), s((f[1], f[2]), (f[6], f[7])), np.zeros(2), np.zeros(2), np.array([1, 0]), info)
+    # after env 0's done only env 1 is compared: it continues; env 0 starts an episode
+    buffer.add(s((z, f[3]), (f[6], f[7])), s((f[3], f[2]), (f[7], f[0])), np.zeros(2), np.zeros(2), np.zeros(2), info)
+    rows, envs = np.repeat([0, 1, 2], 2), np.tile([0, 1], 3)
+    batch = buffer._get_samples_at(rows, envs)
+    want_obs = s((z, f[0]), (z, f[4]), (f[0], f[1]), (z, f[6]), (z, f[3]), (f[6], f[7]))
+    want_next = s((f[0], f[1]), (f[4], f[5]), (f[1], f[2]), (f[6], f[7]), (f[3], f[2]), (f[7], f[0]))
+    np.testing.assert_array_equal(batch.observations.numpy(), want_obs)
+    np.testing.assert_array_equal(batch.next_observations.numpy(), want_next)
+
+
 def test_lazy_frames_store_each_frame_once():
     k, frame = 4, (3, 64, 64)
     space = spaces.Box(0, 255, (k * 3, 64, 64), np.uint8)

@@ -207,9 +207,11 @@ class LazyFrameStorage:
         if cont.size:
             # An observation that does not continue the previous transition begins a new episode (e.g. after an env
             # reset between two learn() calls).
+            every = cont.size == self.n_envs  # then compared in place, without copying the rows out
             for key, o in obs.items():
-                same = (o[cont] == self.last_next[key][cont]).reshape(cont.size, -1).all(axis=1)
-                start[cont[~same]] = True
+                last = self.last_next[key]
+                same = (o == last) if every else (o[cont] == last[cont])
+                start[cont[~same.reshape(cont.size, -1).all(axis=1)]] = True
         begin = np.flatnonzero(start)
         if begin.size:
             for key, o in obs.items():
