@@ -259,6 +259,40 @@ def test_per_branch_exploration_is_independent_and_deterministic_predict_is_gree
         np.testing.assert_allclose(np.bincount(actions[:, d], minlength=4) / 1000, 0.25, atol=0.05)
 
 
+@pytest.mark.parametrize(
+    "space", [spaces.MultiDiscrete([4, 2, 3]), spaces.MultiDiscrete([2, 3], start=[1, -2]), spaces.Discrete(3, start=-1)]
+)
+def test_exploration_draws_the_same_numbers_and_skips_the_forward_pass_when_every_branch_explores(space):
+    model = BDQ("MlpPolicy", ObsEnv(space), learning_starts=0, buffer_size=100, seed=0)
+    nvec, start = model._nvec, model._action_start
+    obs = np.random.default_rng(1).uniform(-1, 1, (50, 3)).astype(np.float32)
+    greedy = np.asarray(model.predict(obs, deterministic=True)[0]).reshape(50, -1)
+    model.exploration_rate = 0.6
+    np.random.seed(3)
+    explored, _ = model.predict(obs)
+    # by hand: which branches explore, then their random choices (the draws of epsilon-greedy after the forward pass)
+    np.random.seed(3)
+    explore = np.random.random((50, len(nvec))) < 0.6
+    choices = np.random.randint(0, nvec, size=(50, len(nvec))) + start
+    np.testing.assert_array_equal(np.asarray(explored).reshape(50, -1), np.where(explore, choices, greedy))
+    assert np.asarray(explored).shape == (50, *space.shape)
+    # every branch explores: the same draws, and no forward pass (the network is not needed)
+    model.exploration_rate = 1.0
+
+    def no_forward(*args, **kwargs):
+        raise AssertionError("forward pass")
+
+    model.policy.q_net.q_values = no_forward
+    for batch, shape in ((obs[:7], (7, *space.shape)), (obs[0], space.shape)):
+        np.random.seed(4)
+        actions, _ = model.predict(batch)
+        np.random.seed(4)
+        np.random.random((len(batch) if batch.ndim == 2 else 1, len(nvec)))
+        expected = np.random.randint(0, nvec, size=(len(batch) if batch.ndim == 2 else 1, len(nvec))) + start
+        assert actions.shape == shape and actions.dtype == np.int64
+        np.testing.assert_array_equal(actions.reshape(-1, len(nvec)), expected)
+
+
 def test_discrete_multibinary_and_start_offsets():
     for space in (spaces.Discrete(3, start=-1), spaces.MultiBinary(3), spaces.MultiDiscrete([2, 3], start=[1, -2])):
         env = ObsEnv(space)

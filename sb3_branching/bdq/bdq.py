@@ -535,18 +535,30 @@ class BDQ(OffPolicyAtomicSaveMixin, DQfDMixin, ActionMaskMixin, OffPolicyAlgorit
             ``(n_envs, n)`` for a batch), or ``None``
         :return: actions and ``state``
         """
+        if deterministic or not self.exploration_rate > 0:
+            return self.policy.predict(observation, state, episode_start, deterministic=True, action_masks=action_masks)
+        vectorized = self.policy.is_vectorized_observation(observation)
+        first = next(iter(observation.values())) if isinstance(observation, dict) else observation
+        n_obs = len(np.asarray(first)) if vectorized else 1
+        # Drawn before the forward pass (which draws no random numbers: the same sequence as after it), so that a
+        # step where every branch of every env explores skips the forward pass, whose greedy actions it would not use.
+        explore = np.random.random((n_obs, len(self._nvec))) < self.exploration_rate
+        masks = None if action_masks is None else np.asarray(action_masks, dtype=bool)
+        if explore.all():
+            shape = (n_obs, *self.action_space.shape) if vectorized else self.action_space.shape  # type: ignore[misc]
+            return self._explore_masked(n_obs, masks).astype(np.int64).reshape(shape), state
         action, state = self.policy.predict(observation, state, episode_start, deterministic=True, action_masks=action_masks)
-        if not deterministic and self.exploration_rate > 0:
-            action = self._explore(np.asarray(action), action_masks)
-        return action, state
+        return self._explore(np.asarray(action), explore, masks), state
 
-    def _explore(self, action: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
-        n = len(self._nvec)
-        flat = action.reshape(-1, n)
-        explore = np.random.random(flat.shape) < self.exploration_rate
+    def _explore(self, action: np.ndarray, explore: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
+        """
+        Epsilon-greedy: the greedy ``action`` with random choices in the branches where ``explore`` (booleans
+        ``(n_obs, n_branches)``) is set.
+        """
         if not explore.any():
             return action
-        random_actions = self._explore_masked(flat, explore, None if masks is None else np.asarray(masks, dtype=bool))
+        flat = action.reshape(explore.shape)
+        random_actions = self._explore_masked(len(flat), masks)
         return np.where(explore, random_actions, flat).astype(action.dtype).reshape(action.shape)
 
     def learn(

@@ -112,8 +112,11 @@ class ActionMaskMixin:
             self._current_masks = masks
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
 
-    def _explore_masked(self, flat: np.ndarray, explore: np.ndarray, masks: np.ndarray | None) -> np.ndarray:
-        """The random actions of epsilon-greedy exploration: uniform over the valid choices (all without masks)."""
+    def _explore_masked(self, n_obs: int, masks: np.ndarray | None) -> np.ndarray:
+        """
+        The random actions of epsilon-greedy exploration, ``(n_obs, n_branches)``: uniform over the valid choices
+        (all without masks).
+        """
         if masks is None:
-            return np.random.randint(0, self._nvec, size=flat.shape) + self._action_start
-        return random_valid_choices(np.broadcast_to(masks, (flat.shape[0], masks.shape[-1])), self._nvec) + self._action_start
+            return np.random.randint(0, self._nvec, size=(n_obs, len(self._nvec))) + self._action_start
+        return random_valid_choices(np.broadcast_to(masks, (n_obs, masks.shape[-1])), self._nvec) + self._action_start
