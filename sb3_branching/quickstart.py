@@ -16,6 +16,7 @@ import pandas as pd
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_branching  # noqa: F401  (registers the env ids)
 from sb3_branching import BPPO, HybridActionWrapper
@@ -36,6 +37,34 @@ def _summary(trained: pd.DataFrame, random: pd.DataFrame) -> tuple[str, str]:
     return (f" (success {100 * trained['is_success'].mean():.0f}%)", f" (success {100 * random['is_success'].mean():.0f}%)")
 
 
+def compare_with_random(model: BPPO, env_id: str, n_episodes: int, seed: int, deterministic: bool = True) -> str:
+    """
+    Play ``n_episodes`` episodes with ``model`` and as many with uniformly random actions, on the same sequence of
+    episodes (the env's first reset seeded with ``seed + 1000`` both times, so that the two face the same starts),
+    and say how much better the model did.
+
+    :param model: the trained model
+    :param env_id: its env's id
+    :param n_episodes: episodes of each
+    :param seed: the run's seed
+    :param deterministic: the model's modes instead of samples
+    :return: the line that compares the mean returns (and the success rates where the env reports them)
+    """
+    eval_env = make_env(env_id)
+    vec_env = DummyVecEnv([lambda: eval_env])
+    vec_env.seed(seed + 1000)  # the first reset's seed
+    trained = evaluate_episodes(model, vec_env, n_episodes=n_episodes, deterministic=deterministic)
+    eval_env.action_space.seed(seed)
+    random = rollout_episodes(eval_env, lambda _: eval_env.action_space.sample(), n_episodes, seed + 1000)
+    eval_env.close()
+    trained_success, random_success = _summary(trained, random)
+    return (
+        f"return {trained['r'].mean():.2f} +- {trained['r'].std(ddof=0):.2f}{trained_success} vs "
+        f"{random['r'].mean():.2f}{random_success} for random actions: "
+        f"{trained['r'].mean() - random['r'].mean():+.2f} better than random ({n_episodes} episodes each)"
+    )
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id of a hybrid-action env")
@@ -51,7 +80,9 @@ def main(argv: list[str] | None = None) -> str:
         default=1,
         help="torch threads (1: with another process busy on one of 2 cores, 2 threads ran 2x slower than 1)",
     )
-    parser.add_argument("--eval-episodes", type=int, default=20, help="episodes of the trained agent and of random actions")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=50, help="episodes of the trained agent and of random actions (thesis 4.4.3: 50)"
+    )
     parser.add_argument(
         "--eval-mode",
         choices=["deterministic", "sampled"],
@@ -99,19 +130,8 @@ def main(argv: list[str] | None = None) -> str:
     path = os.path.join(run_dir, "model.zip")
     model.save(path)
     elapsed = time.time() - start
-    eval_env = make_env(args.env)
-    trained = evaluate_episodes(
-        model, eval_env, n_episodes=args.eval_episodes, deterministic=args.eval_mode == "deterministic"
-    )
-    eval_env.action_space.seed(args.seed)
-    random = rollout_episodes(eval_env, lambda _: eval_env.action_space.sample(), args.eval_episodes, args.seed)
-    eval_env.close()
-    trained_success, random_success = _summary(trained, random)
-    print(
-        f"trained {args.timesteps} steps in {elapsed:.0f} s (saved {path}): return {trained['r'].mean():.2f} +- "
-        f"{trained['r'].std(ddof=0):.2f}{trained_success} vs {random['r'].mean():.2f}{random_success} for random "
-        f"actions: {trained['r'].mean() - random['r'].mean():+.2f} better than random ({args.eval_episodes} episodes each)"
-    )
+    comparison = compare_with_random(model, args.env, args.eval_episodes, args.seed, args.eval_mode == "deterministic")
+    print(f"trained {args.timesteps} steps in {elapsed:.0f} s (saved {path}): {comparison}")
     return path
 
 

@@ -6,7 +6,7 @@ import re
 import pytest
 
 from sb3_branching import BPPO
-from sb3_branching.quickstart import main
+from sb3_branching.quickstart import compare_with_random, main
 
 
 def test_quickstart_trains_batched_saves_and_compares_with_random(tmp_path, capsys):
@@ -44,3 +44,14 @@ def test_quickstart_rejects_non_positive_counts(flag, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([flag, "0", "--out", str(tmp_path)])
     assert f"{flag} must be positive, got 0" in capsys.readouterr().err
+
+
+def test_the_comparison_with_random_is_reproducible_for_a_seed(tmp_path):
+    path = main(
+        ["--env", "sb3_branching/CatchPoint-v0", "--timesteps", "256", "--n-envs", "2", "--out", str(tmp_path)]
+        + ["--eval-episodes", "2"]
+    )
+    model = BPPO.load(path)
+    lines = [compare_with_random(model, "sb3_branching/CatchPoint-v0", 6, seed) for seed in (0, 0, 1)]
+    assert lines[0] == lines[1]  # the trained and the random episodes replay exactly for the same seed
+    assert lines[0] != lines[2]
