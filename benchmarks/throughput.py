@@ -20,7 +20,7 @@ its ``learn(steps)`` calls (construction, and the start of a ``SubprocVecEnv``, 
     OMP_NUM_THREADS=1 python benchmarks/throughput.py                       # (a), (b), (c) on DoomNavigateDense-v0
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --quick               # one short repeat of each (~2 minutes)
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts a --tasks pixels vector doom-navigate doom-attack
-    OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts a --tasks vector doom-navigate --repeats 5 --bc
+    OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts a --tasks doom-navigate --bc --steps 6144 --repeats 1
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --parts b --n-envs 4 8 --vec-envs dummy --steps 4096
 """
 
@@ -346,7 +346,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help=f"one repeat of {ROLLOUT} steps (one rollout, one update)")
     parser.add_argument("--tasks", nargs="+", default=["doom-navigate"], choices=list(TASK_TITLES), help="tasks of (a)")
     parser.add_argument("--thesis-network", action="store_true", help="(a) also at the thesis network's size")
-    parser.add_argument("--bc", action="store_true", help="(a) doom-navigate: also BPPO with InterleavedBC phases")
+    parser.add_argument(
+        "--bc",
+        action="store_true",
+        help="(a) doom-navigate: also BPPO with InterleavedBC phases (one after every 2 finished episodes of ~500 steps: "
+        "use --steps 6144 or more)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the fast configurations of (b)")
     parser.add_argument("--n-envs", nargs="+", type=int, default=[2, 4, 8], help="env counts of (b)")
     parser.add_argument("--vec-envs", nargs="+", default=["dummy", "subproc"], choices=list(VEC_ENVS), help="VecEnvs of (b)")

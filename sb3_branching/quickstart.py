@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id of a hybrid-action env")
     parser.add_argument(
-        "--timesteps", type=int, default=61_440, help="env steps to train (60 rollouts of 1024 steps, ~3 minutes on 2 cores)"
+        "--timesteps", type=int, default=61_440, help="env steps to train (60 updates of 1024 steps, ~8 minutes on 2 cores)"
     )
     parser.add_argument("--out", default="logs/", help="output folder (Monitor csv, model zip)")
     parser.add_argument("--n-envs", type=int, default=1, help="envs stepped together (batched inference)")
@@ -105,10 +105,10 @@ def main(argv: list[str] | None = None) -> str:
     env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, monitor_dir=run_dir, wrapper_class=HybridActionWrapper)
     # the thesis' values (4.3.3): lr 2.5e-4, gamma 0.99, clip 0.2, batch 32, T = 8 segments of 1024 steps per update,
     # the Gaussian std fixed at 1 degree (0.1). Not the thesis': SB3's default network (thesis: its larger network,
-    # preset="thesis"; ablation 4 of benchmarks/RESULTS.md: 3.4x faster per env step, and ahead of it per env step in
-    # the first 50k steps), so that the run fits a few minutes on a 2-core CPU; n_epochs=4 and ent_coef=0.01 (the thesis
-    # gives none); grad_clip="per_term" (BPPO's default, issue 30). The sb3_branching/hyperparams/bppo.yml entry
-    # "sb3_branching/DoomNavigateDense-v0:default-network".
+    # preset="thesis"; in the 250k campaign 355 against 83 env steps/s per job, and its training returns ahead of the
+    # thesis network's in the first 50k steps of ablation 4, benchmarks/RESULTS.md), so that the run fits about ten
+    # minutes on a 2-core CPU; n_epochs=4 and ent_coef=0.01 (the thesis gives none); grad_clip="per_term" (BPPO's
+    # default, issue 30). The sb3_branching/hyperparams/bppo.yml entry "sb3_branching/DoomNavigateDense-v0:default-network".
     model = BPPO(
         "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy",
         env,
