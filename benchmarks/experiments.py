@@ -128,6 +128,16 @@ class Job:
     def folder(self, root: str) -> str:
         return os.path.join(root, "runs", self.section, self.name)
 
+    def pretrain_checkpoint(self, root: str) -> str | None:
+        """
+        The checkpoint file of the job's demonstration pretraining (``train --pretrain-checkpoint``; BPPO_DEMO's
+        M = 50,000 BC steps take hours), beside the job's folder so that a restart keeps it; ``None`` for jobs
+        without actor-critic pretraining (BDQ's DQfD pretrains in its replay buffer).
+        """
+        if not self.demos or self.algo != "bppo":
+            return None
+        return os.path.join(root, "runs", self.section, f"checkpoint-pretrain-{self.name}.pt")
+
     def command(self, root: str) -> list[str]:
         """The command that starts the job."""
         cmd = [sys.executable, "-m", "sb3_branching", "train", "--algo", self.algo, "--env", self.env_id]
@@ -137,6 +147,9 @@ class Job:
             cmd += ["--variant", self.variant]
         if self.demos:
             cmd += ["--demos", demo_dir(root, self.task)]
+        pretrain = self.pretrain_checkpoint(root)
+        if pretrain is not None:
+            cmd += ["--pretrain-checkpoint", pretrain]
         return cmd
 
     def checkpoint(self, root: str) -> tuple[str, dict] | None:
@@ -291,8 +304,10 @@ def campaign_status(job_list: list[Job], root: str, workers: int) -> str:
 def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, float]:
     """
     Run one job: skipped when its ``.done`` marker exists, resumed from its checkpoint when it has one, else started
-    (again: a start that died before its first checkpoint is removed first). A job that finished has its Monitor
-    logs and its progress log compressed (:func:`~sb3_branching.common.checkpoints.compress_run_logs`) and its
+    (again: a start that died before its first checkpoint is removed first; one that died in its demonstration
+    pretraining continues the pretraining from :meth:`Job.pretrain_checkpoint`, its progress log from there). A job
+    that finished has its Monitor logs and its progress log compressed
+    (:func:`~sb3_branching.common.checkpoints.compress_run_logs`), its pretraining checkpoint removed and its
     ``.done`` marker written, and, when :func:`tested`, is tested ``test_episodes`` episodes
     (:func:`test_commands`; while its model is still there). Returns (job, exit code, training wall seconds of all
     segments).
@@ -328,6 +343,9 @@ def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, floa
             compress_run_logs(job.folder(root))
             with open(marker, "w") as fh:
                 fh.write(f"{wall:.1f}\n")
+            pretrain = job.pretrain_checkpoint(root)
+            if pretrain is not None and os.path.exists(pretrain):
+                os.remove(pretrain)  # (model weights: never committed)
     with open(os.path.join(root, "jobs.csv"), "a", newline="") as fh:
         csv.writer(fh).writerow([job.section, job.name, job.algo, job.variant or "", job.seed, job.steps, rc, f"{wall:.1f}"])
     if rc == 0 and test_episodes > 0 and tested(job):

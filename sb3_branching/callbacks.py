@@ -63,6 +63,8 @@ class LearnFromDemonstrations(CallbackList):
         RL can run at a learning rate of its own after behaviour cloning; DQfD models pretrain with their own
         learning rate and refuse it
     :param load_kwargs: passed to ``load_demonstrations`` (``max_streams``, ``only_successful``, ``frame_skip``, ...)
+    :param pretrain_checkpoint: actor-critic models: a file for checkpoints of the pretraining
+        (``BPPO.pretrain(checkpoint=...)``), continued from when it exists (``None``: no checkpoints)
     :param verbose: verbosity
     :raises ValueError: for a negative count
     """
@@ -78,6 +80,7 @@ class LearnFromDemonstrations(CallbackList):
         fit_value: bool = True,
         learning_rate: float | None = None,
         load_kwargs: dict[str, Any] | None = None,
+        pretrain_checkpoint: str | None = None,
         verbose: int = 1,
     ):
         super().__init__([])
@@ -97,6 +100,7 @@ class LearnFromDemonstrations(CallbackList):
             raise ValueError(f"{type(self).__name__}: learning_rate must be > 0 or None, got {learning_rate}")
         self.learning_rate = None if learning_rate is None else float(learning_rate)
         self.load_kwargs = dict(load_kwargs or {})
+        self.pretrain_checkpoint = pretrain_checkpoint
         self.demonstrations: Any = None
 
     @property
@@ -135,6 +139,11 @@ class LearnFromDemonstrations(CallbackList):
                 raise ValueError(
                     f"{type(self).__name__}: {algorithm.__name__} pretrains with its own learning_rate (DQfD); "
                     "learning_rate is for actor-critic models: leave it out"
+                )
+            if self.pretrain_checkpoint is not None:
+                raise ValueError(
+                    f"{type(self).__name__}: {algorithm.__name__} pretrains in its replay buffer (DQfD); "
+                    "pretrain_checkpoint is for actor-critic models: leave it out"
                 )
         elif self.pretrain_steps > 0 and not callable(getattr(algorithm, "pretrain", None)):
             raise ValueError(
@@ -182,6 +191,7 @@ class LearnFromDemonstrations(CallbackList):
                     batch_size=self.batch_size,
                     learning_rate=self.learning_rate,
                     fit_value=self.fit_value,
+                    checkpoint=self.pretrain_checkpoint,
                 )
             if self.interleaves:
                 self._add_child(

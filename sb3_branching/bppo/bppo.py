@@ -28,6 +28,7 @@ from sb3_branching.bppo.buffers import (
 )
 from sb3_branching.bppo.masking import rollout_masks
 from sb3_branching.bppo.policies import BranchingPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_branching.bppo.pretrain_checkpoint import PretrainCheckpoints
 from sb3_branching.common.distributions import NonFiniteError, non_finite_names
 from sb3_branching.common.masks import masks_supported, n_choices
 from sb3_branching.common.save_util import AtomicSaveMixin
@@ -315,6 +316,8 @@ class BPPO(AtomicSaveMixin, PPO):
         progress_bar: bool = False,
         seed: int | None = None,
         fit_value: bool = True,
+        checkpoint: str | None = None,
+        checkpoint_every: int = 1000,
     ) -> SelfBPPO:
         """
         Behaviour-cloning pretraining of the actor on demonstrations (thesis 4.2.3, eq. 4.2.6 - 4.2.8): per branch
@@ -348,7 +351,14 @@ class BPPO(AtomicSaveMixin, PPO):
             (:func:`~sb3_branching.bppo.bc.bc_rng`), so that a seeded model pretrains reproducibly (the critic's
             mini-batches are drawn from a stream of their own)
         :param fit_value: also fit the critic on the demonstrations' discounted returns (``gradient_steps`` updates)
+        :param checkpoint: a file for checkpoints of this pretraining
+            (:mod:`~sb3_branching.bppo.pretrain_checkpoint`): written at the first log dump after every
+            ``checkpoint_every`` steps and at the end; when it exists, the pretraining continues from it (the same
+            policy, optimizers and mini-batches as without the interruption), so a killed pretraining is not lost.
+            ``None``: no checkpoints
+        :param checkpoint_every: gradient steps between checkpoints
         :return: self
+        :raises PretrainCheckpointError: for a checkpoint that is unreadable or was taken with other settings
         """
         from sb3_branching.bppo.bc import (
             BC_STREAMS,
@@ -377,15 +387,27 @@ class BPPO(AtomicSaveMixin, PPO):
                 warnings.warn(f"pretrain(fit_value=True): {exc}; the critic is not fitted", stacklevel=2)
         if getattr(self, "_logger", None) is None:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, "BPPO_pretrain")
+        settings = {
+            "gradient_steps": int(gradient_steps),
+            "batch_size": int(batch_size),
+            "learning_rate": lr,
+            "bc_loss": bc_loss,
+            "fit_value": critic is not None,
+            "transitions": len(demonstrations),
+        }
+        trainers = {"bc": trainer, "value": critic}
+        checkpoints = PretrainCheckpoints(checkpoint, checkpoint_every, settings, self.policy, trainers)
+        done = checkpoints.restore(self.verbose)
         bar = None
         if progress_bar:
             from tqdm.rich import tqdm
 
-            bar = tqdm(total=int(gradient_steps), desc="pretrain")
+            bar = tqdm(total=int(gradient_steps), initial=done, desc="pretrain")
         window: list[dict[str, Any]] = []
         value_window: list[dict[str, Any]] = []
-        value_steps = critic.steps(gradient_steps) if critic is not None else None
-        for step, stats in enumerate(trainer.steps(gradient_steps), start=1):
+        left = int(gradient_steps) - done
+        value_steps = critic.steps(left) if critic is not None else None
+        for step, stats in enumerate(trainer.steps(left), start=done + 1):
             window.append(stats)
             if value_steps is not None:
                 value_window.append(next(value_steps))
@@ -398,6 +420,8 @@ class BPPO(AtomicSaveMixin, PPO):
                 self.logger.record("pretrain/gradient_steps", step)
                 self.logger.dump(step)
                 window, value_window = [], []
+                checkpoints.after_dump(step)
+        checkpoints.finish()
         if bar is not None:
             bar.close()
         return self

@@ -96,6 +96,12 @@ def _train_parser() -> argparse.ArgumentParser:
     ours.add_argument("--variant", default=None, help="use the hyperparameter entry '<env id>:<variant>'")
     ours.add_argument("--demos", default=None, metavar="DIR", help="demonstration dataset (selects the 'demo' variant)")
     ours.add_argument("--checkpoint-every", type=int, default=None, metavar="N", help="checkpoint every N env steps")
+    ours.add_argument(
+        "--pretrain-checkpoint",
+        default=None,
+        metavar="FILE",
+        help="checkpoint file of the demonstration pretraining (continued from it when it exists)",
+    )
     ours.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     add_vec_env_flags(ours)
     return ours
@@ -143,15 +149,17 @@ def _setup_train(extra: argparse.Namespace, rest: list[str], resuming: bool = Fa
         no_pretraining = demo_callback_kwargs(entry) if resuming else []
         for kwargs in no_pretraining:
             kwargs["pretrain_steps"] = 0  # a resumed run was pretrained at its start
-        if extra.variant is not None or cli_keys or no_pretraining:
+        if extra.pretrain_checkpoint is not None:
+            set_pretrain_checkpoint(entry, f"{conf} entry '{key}'", extra.pretrain_checkpoint)
+        if extra.variant is not None or cli_keys or no_pretraining or extra.pretrain_checkpoint is not None:
             fd, tmp = tempfile.mkstemp(prefix="sb3_branching_hyperparams_", suffix=".yml")
             with os.fdopen(fd, "w") as fh:
                 yaml.safe_dump({zoo.env: entry}, fh, sort_keys=False)
             conf = tmp
         if not zoo.conf or tmp is not None:
             forwarded = drop_option(forwarded, ("-conf", "--conf-file")) + ["-conf", conf]
-    elif extra.variant is not None:
-        raise CLIError("--variant and --demos need a YAML hyperparameter file (-conf FILE.yml)")
+    elif extra.variant is not None or extra.pretrain_checkpoint is not None:
+        raise CLIError("--variant, --demos and --pretrain-checkpoint need a YAML hyperparameter file (-conf FILE.yml)")
     else:
         choice = vec_env_choice(extra, {}, f"-conf {conf}", params)
         check_hyperparams(algorithm, {}, f"-conf {conf}", params)
@@ -159,13 +167,31 @@ def _setup_train(extra: argparse.Namespace, rest: list[str], resuming: bool = Fa
     return _TrainSetup(_zoo_train_flags(forwarded), forwarded, choice, conf, tmp)
 
 
+def set_pretrain_checkpoint(entry: dict, where: str, path: str) -> None:
+    """
+    Give the demonstration callbacks of ``entry`` the pretraining checkpoint file ``path``.
+
+    :param entry: the hyperparameter entry (changed in place)
+    :param where: the entry's name, for the error
+    :param path: the ``--pretrain-checkpoint`` file
+    :raises CLIError: when the entry has no demonstration callback, or ``path`` is a folder
+    """
+    callbacks = demo_callback_kwargs(entry)
+    if not callbacks:
+        raise CLIError(f"--pretrain-checkpoint given, but {where} has no demonstration callback (use --demos DIR)")
+    if os.path.isdir(path):
+        raise CLIError(f"--pretrain-checkpoint {path}: a folder, expected a file")
+    for kwargs in callbacks:
+        kwargs["pretrain_checkpoint"] = os.path.abspath(path)
+
+
 def _saved_argv(argv: Sequence[str]) -> list[str]:
-    """``argv`` with the paths a resume reads again (``-conf``, ``--demos``) made absolute."""
+    """``argv`` with the paths a resume reads again (``-conf``, ``--demos``, ``--pretrain-checkpoint``) made absolute."""
     out, absolute = [], False
     for arg in argv:
         if absolute and not arg.startswith("-"):
             arg = os.path.abspath(arg)
-        absolute = arg in ("-conf", "--conf-file", "--demos")
+        absolute = arg in ("-conf", "--conf-file", "--demos", "--pretrain-checkpoint")
         out.append(arg)
     return out
 
@@ -245,6 +271,8 @@ def train(argv: Sequence[str] | None = None) -> None:
             "  --envs-per-actor N, --ray-address ADDRESS, --ray-kwargs KEY:VALUE ...\n"
             "                   RayVecEnv arguments (with --vec-env ray; also the entry's ray_vec_env_kwargs)\n"
             "  -conf FILE       hyperparameter file (default: the packaged sb3_branching/hyperparams/<algo>.yml)\n"
+            "  --pretrain-checkpoint FILE  checkpoints of the demonstration pretraining (every 1,000 BC steps); a\n"
+            "                   pretraining killed part of the way continues from it when started again\n"
             "  --checkpoint-every N  checkpoint every N env steps into the run folder (model, replay buffer,\n"
             "                   VecNormalize, Monitor log sizes); removed when the run finishes\n"
             "  --resume RUN_DIR continue that run from its last checkpoint, in its folder, with its flags\n"
