@@ -170,6 +170,19 @@ class Job:
         return max(self.steps - (found[1]["num_timesteps"] if found else 0), 0)
 
 
+def pretrained_steps(job: Job, root: str) -> int | None:
+    """The BC steps done at the job's pretraining checkpoint (``None``: no checkpoint, or an unreadable one)."""
+    import torch as th
+
+    path = job.pretrain_checkpoint(root)
+    if path is None or not os.path.exists(path):
+        return None
+    try:
+        return int(th.load(path, map_location="cpu", weights_only=True)["steps_done"])
+    except Exception:
+        return None
+
+
 def demo_dir(root: str, task: str) -> str:
     return os.path.join(root, "demos", task)
 
@@ -482,6 +495,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if found is not None:
                 status = f"resume at {found[1]['num_timesteps']:,}"
                 cmd = [sys.executable, "-m", "sb3_branching", "train", "--resume", found[0]]
+            elif left > 0 and pretrained_steps(job, args.root) is not None:
+                status = f"pretrained {pretrained_steps(job, args.root):,}"
             print(f"{job.section:8s} {job.name:32s} {status:18s} {left:>9,d} to go  {' '.join(cmd)}")
         print(estimate(job_list, args.root, args.workers))
         return 0

@@ -197,3 +197,18 @@ def test_the_campaign_driver_checkpoints_bppo_demo_pretraining_beside_the_job():
         cwd=os.path.dirname(TESTS),
     )
     assert ignored.returncode == 0  # model weights: never committed
+
+
+def test_the_campaign_status_shows_how_far_a_pretraining_got(tmp_path):
+    from script_helpers import load_benchmark
+
+    experiments = load_benchmark("experiments")
+    (job,) = [j for j in experiments.jobs(["main"], [0], 1000, [0], ["nav"]) if j.name == "nav-bppo-demo-seed0"]
+    root = str(tmp_path)
+    assert experiments.pretrained_steps(job, root) is None  # no checkpoint yet
+    path = job.pretrain_checkpoint(root)
+    _model().pretrain(toy_demos(5), gradient_steps=20, batch_size=16, log_interval=10, checkpoint=path)
+    assert experiments.pretrained_steps(job, root) == 20
+    with open(path, "wb") as fh:
+        fh.write(b"not a checkpoint")
+    assert experiments.pretrained_steps(job, root) is None
