@@ -30,6 +30,8 @@ from sb3_branching.common.evaluation import evaluate_episodes, rollout_episodes
 DEFAULT_ENV = "sb3_branching/DoomNavigateDense-v0"
 #: the learning rate of behaviour cloning, and of RL without demonstrations (the thesis' 2.5e-4, 4.3.3)
 BC_LEARNING_RATE = 2.5e-4
+#: the learning rate of RL after behaviour cloning: the ``:demo`` entries' handover (sb3_branching/hyperparams/bppo.yml)
+RL_AFTER_BC_LEARNING_RATE = 2.5e-5
 
 
 def scripted_expert(env_id: str) -> Callable[[int], Any] | None:
@@ -196,7 +198,7 @@ def main(argv: list[str] | None = None) -> str:
         n_steps=max(8, 1024 // args.n_envs // 8 * 8),
         batch_size=32,
         n_epochs=4,
-        learning_rate=BC_LEARNING_RATE / 10 if args.demo_episodes > 0 else BC_LEARNING_RATE,
+        learning_rate=RL_AFTER_BC_LEARNING_RATE if args.demo_episodes > 0 else BC_LEARNING_RATE,
         gamma=0.99,
         clip_range=0.2,
         ent_coef=0.01,

@@ -107,3 +107,16 @@ def test_quickstart_records_pretrains_and_interleaves_on_doom(tmp_path, capsys):
     assert f"pretraining on {len(demos.rewards)} demonstration steps (50 gradient steps)" in out
     line = out.strip().splitlines()[-1]
     assert "(2 expert episodes, 50 BC steps, 256 RL steps)" in line and "(success" in line, line
+
+
+def test_the_handover_rate_is_the_demo_entries():
+    """make train's RL after BC runs at the rate of the :demo entries of bppo.yml, its BC at their callback's."""
+    from sb3_branching.quickstart import BC_LEARNING_RATE, RL_AFTER_BC_LEARNING_RATE
+    from sb3_branching.zoo import registry
+
+    conf = str(registry.default_hyperparams_file("bppo"))
+    _, entry = registry.resolve_hyperparams(conf, "sb3_branching/DoomNavigateDense-v0", "demo")
+    (callback,) = registry.demo_callback_kwargs(entry)
+    assert float(entry["learning_rate"]) == RL_AFTER_BC_LEARNING_RATE
+    assert float(callback["learning_rate"]) == BC_LEARNING_RATE
+    assert (callback["every_episodes"], callback["gradient_steps"]) == (2, 500)  # the thesis' c and m
