@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import rl_zoo3
+import torch as th
 import yaml
 
 import sb3_branching  # noqa: F401
@@ -454,9 +455,12 @@ def test_train_with_demos_doom(tmp_path, monkeypatch) -> None:
     kwargs.update(pretrain_steps=5, batch_size=8, gradient_steps=2)
     (tmp_path / "demo.yml").write_text(yaml.safe_dump({f"{DOOM}:demo": entry}))
     _run(["train", "--algo", "bppo", "--env", DOOM, "-conf", "demo.yml", "--demos", "data", "-n", "32", "--eval-freq", "-1",
-          "--verbose", "0"])  # fmt: skip
+          "--verbose", "0", "--pretrain-checkpoint", "pre.pt"])  # fmt: skip
     config = tmp_path / "logs/bppo/sb3_branching-DoomNavigateDense-v0_1/sb3_branching-DoomNavigateDense-v0/config.yml"
     assert str(tmp_path / "data") in config.read_text()
+    assert str(tmp_path / "pre.pt") in config.read_text()  # --pretrain-checkpoint reached the callback, made absolute
+    state = th.load(tmp_path / "pre.pt", weights_only=True)
+    assert state["steps_done"] == 5 and state["settings"]["gradient_steps"] == 5  # the finished pretraining's
 
 
 @pytest.mark.skipif(not _vizdoom_available(), reason="needs vizdoom")
