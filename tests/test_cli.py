@@ -318,7 +318,7 @@ def test_constructor_keywords_follow_kwargs_up_the_mro() -> None:
     assert registry.constructor_keywords(PPO) == set(inspect.signature(PPO.__init__).parameters) - {"self"}
     demo = registry.constructor_keywords(LearnFromDemonstrations)
     assert demo == {"data_dir", "env_name", "pretrain_steps", "batch_size", "every_episodes", "gradient_steps",
-                    "fit_value", "learning_rate", "load_kwargs", "verbose"}  # fmt: skip
+                    "fit_value", "learning_rate", "load_kwargs", "pretrain_checkpoint", "verbose"}  # fmt: skip
 
 
 def test_parse_literal() -> None:
