@@ -2,7 +2,7 @@
 - - - algo
     - a2c
   - - conf_file
-    - /work/main/sb3_branching/hyperparams/a2c.yml
+    - /tmp/sb3_branching_hyperparams_yhd64v31.yml
   - - device
     - auto
   - - env

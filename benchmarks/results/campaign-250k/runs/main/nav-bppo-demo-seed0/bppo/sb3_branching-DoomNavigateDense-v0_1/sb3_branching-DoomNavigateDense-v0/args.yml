@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_m94zjocw.yml
+    - /tmp/sb3_branching_hyperparams_k0r7rbyx.yml
   - - device
     - auto
   - - env
