@@ -495,8 +495,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if found is not None:
                 status = f"resume at {found[1]['num_timesteps']:,}"
                 cmd = [sys.executable, "-m", "sb3_branching", "train", "--resume", found[0]]
-            elif left > 0 and pretrained_steps(job, args.root) is not None:
-                status = f"pretrained {pretrained_steps(job, args.root):,}"
+            elif left > 0 and (pretrained := pretrained_steps(job, args.root)) is not None:
+                status = f"pretrained {pretrained:,}"
             print(f"{job.section:8s} {job.name:32s} {status:18s} {left:>9,d} to go  {' '.join(cmd)}")
         print(estimate(job_list, args.root, args.workers))
         return 0

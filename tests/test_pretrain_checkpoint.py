@@ -212,3 +212,16 @@ def test_the_campaign_status_shows_how_far_a_pretraining_got(tmp_path):
     with open(path, "wb") as fh:
         fh.write(b"not a checkpoint")
     assert experiments.pretrained_steps(job, root) is None
+
+
+def test_a_checkpoint_of_another_network_is_refused_and_the_policy_is_unchanged(tmp_path):
+    checkpoint = str(tmp_path / "c.pt")
+    demos = toy_demos(5)
+    _model().pretrain(demos, gradient_steps=20, batch_size=16, log_interval=10, checkpoint=checkpoint)
+    other = BPPO(
+        "MlpPolicy", make_toy(seed=0), gamma=0.9, learning_rate=1e-3, seed=0, verbose=0, policy_kwargs=dict(net_arch=[8])
+    )
+    before = {k: v.clone() for k, v in other.policy.state_dict().items()}
+    with pytest.raises(PretrainCheckpointError, match=rf"pretraining checkpoint {checkpoint}: does not fit this policy"):
+        other.pretrain(demos, gradient_steps=20, batch_size=16, log_interval=10, checkpoint=checkpoint)
+    assert _same(other.policy.state_dict(), before)

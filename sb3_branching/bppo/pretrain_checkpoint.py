@@ -94,11 +94,16 @@ def load_pretrain_checkpoint(path: str, settings: dict[str, Any], policy: th.nn.
     steps_done = int(state["steps_done"])
     if not 0 <= steps_done <= int(settings.get("gradient_steps", steps_done)):
         raise PretrainCheckpointError(f"pretraining checkpoint {path}: {steps_done} steps done is out of range")
-    policy.load_state_dict(state["policy"])
-    for name, trainer in trainers.items():
-        if trainer is not None:
-            trainer.optimizer.load_state_dict(saved_trainers[name]["optimizer"])
-            trainer.rng.bit_generator.state = saved_trainers[name]["rng"]
+    try:  # the trainers first (their optimizers and generators are fresh): the policy is only changed once they load
+        for name, trainer in trainers.items():
+            if trainer is not None:
+                trainer.optimizer.load_state_dict(saved_trainers[name]["optimizer"])
+                trainer.rng.bit_generator.state = saved_trainers[name]["rng"]
+        policy.load_state_dict(state["policy"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise PretrainCheckpointError(
+            f"pretraining checkpoint {path}: does not fit this policy ({type(exc).__name__}: {exc})"
+        ) from exc
     return steps_done
 
 
