@@ -377,10 +377,30 @@ def _log_row(root: str, job: Job, rc: int, wall: float) -> None:
         csv.writer(fh).writerow([job.task, job.name, job.column, "", job.replicate, job.steps, rc, f"{wall:.1f}"])
 
 
+def _die_with_driver(driver_pid: int) -> None:
+    """
+    A worker's initializer: on Linux, ask the kernel to send the worker SIGTERM when the driver that spawned it dies
+    (``prctl(PR_SET_PDEATHSIG)``), so that a driver stopped by a signal (``pkill -f parameterised.py``, the end of a
+    session) takes its workers with it instead of leaving them to write into job folders that the next driver runs
+    again. A worker whose driver is already gone exits. Elsewhere: nothing (stop the workers with the driver).
+
+    :param driver_pid: the driver's process id
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != driver_pid:
+        os._exit(1)
+
+
 def train(root: str, job_list: Sequence[Job], workers: int = 1) -> int:
     """
-    Run the unfinished jobs, ``workers`` at a time (``1``: in this process; more: spawned processes), each finished
-    or failed one appended to ``jobs.csv``. Returns the number of failed jobs.
+    Run the unfinished jobs, ``workers`` at a time (``1``: in this process; more: spawned processes, which die with
+    this one: :func:`_die_with_driver`), each finished or failed one appended to ``jobs.csv``. Returns the number of
+    failed jobs.
     """
     os.makedirs(root, exist_ok=True)
     todo = [j for j in job_list if not j.done(root)]
@@ -402,7 +422,8 @@ def train(root: str, job_list: Sequence[Job], workers: int = 1) -> int:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, context, initializer=_die_with_driver, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(run_job, job, root): job for job in todo}
         for future in as_completed(futures):
             try:

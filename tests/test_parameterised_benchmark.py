@@ -1,7 +1,8 @@
 """
 The parameterised-action benchmark driver ``benchmarks/parameterised.py`` with tiny budgets: training writes the
 Monitor logs, ``eval.csv`` and the ``.done`` markers, a second ``train`` skips the finished jobs, a killed job starts
-again, and ``report`` writes the numbers of the logs and names the missing runs.
+again, the workers die with a driver stopped by a signal, and ``report`` writes the numbers of the logs and names the
+missing runs.
 """
 
 from __future__ import annotations
@@ -9,8 +10,10 @@ from __future__ import annotations
 import csv
 import gzip
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -221,3 +224,53 @@ def test_train_runs_jobs_in_parallel_processes(tmp_path: Path) -> None:
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert done.returncode == 0, done.stdout + done.stderr
     assert len(list(tmp_path.glob("runs/*/*.done"))) == 2 and len(_jobs_rows(tmp_path)) == 2
+
+
+def _stat(pid: int | str) -> list[str]:
+    """The fields of ``/proc/<pid>/stat`` after the command's name (state, parent id, ...); ``[]`` when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a zombie has exited)."""
+    fields = _stat(pid)
+    return bool(fields) and fields[0] not in ("Z", "X")
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid``."""
+    stats = {int(e): _stat(e) for e in os.listdir("/proc") if e.isdigit()}
+    return [p for p, fields in stats.items() if fields and fields[0] not in ("Z", "X") and int(fields[1]) == pid]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers die with the driver through prctl")
+def test_workers_die_with_a_driver_stopped_by_a_signal(tmp_path: Path) -> None:
+    args = ["--root", str(tmp_path), "--tasks", "catch-point", "--columns", "ppo-bound", "ppo-independent"]
+    args += ["--seeds", "1", "--steps", "10000000", "--eval-every", "5000000"]
+    cmd = [sys.executable, str(BENCHMARKS / "parameterised.py"), "train", "--workers", "2", *args]
+    driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 240
+        while len(list(tmp_path.glob("runs/catch-point/*"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.5)  # both workers have started their jobs (each makes its folder first)
+        workers = _children(driver.pid)
+        assert len(list(tmp_path.glob("runs/catch-point/*"))) == 2 and len(workers) >= 2, workers
+        driver.terminate()  # SIGTERM, as `pkill -f parameterised.py` sends
+        assert driver.wait(timeout=30) != 0
+        deadline = time.monotonic() + 30
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        alive = [pid for pid in workers if _alive(pid)]
+        assert not alive, f"workers {alive} outlived their driver"
+        assert not list(tmp_path.glob("runs/*/*.done"))
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+        for pid in workers:  # orphans, where the driver did not take them with it
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
