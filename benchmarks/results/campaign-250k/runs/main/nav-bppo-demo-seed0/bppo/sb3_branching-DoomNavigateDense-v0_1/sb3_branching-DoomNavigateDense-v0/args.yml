@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_k0r7rbyx.yml
+    - /tmp/sb3_branching_hyperparams_890qu6ao.yml
   - - device
     - auto
   - - env
