@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_okgsffe3.yml
+    - /tmp/sb3_branching_hyperparams_v5jrlug6.yml
   - - device
     - auto
   - - env
