@@ -30,7 +30,8 @@ from sb3_branching.common.evaluation import evaluate_episodes, rollout_episodes
 DEFAULT_ENV = "sb3_branching/DoomNavigateDense-v0"
 #: the learning rate of behaviour cloning, and of RL without demonstrations (the thesis' 2.5e-4, 4.3.3)
 BC_LEARNING_RATE = 2.5e-4
-#: the learning rate of RL after behaviour cloning: the ``:demo`` entries' handover (sb3_branching/hyperparams/bppo.yml)
+#: the learning rate of RL after behaviour cloning: the ``:demo`` entries' handover (sb3_branching/hyperparams/bppo.yml;
+#: thesis 2.5e-4, which erases the cloned policy within 10 updates here: benchmarks/results/issue30/handover.md)
 RL_AFTER_BC_LEARNING_RATE = 2.5e-5
 
 
