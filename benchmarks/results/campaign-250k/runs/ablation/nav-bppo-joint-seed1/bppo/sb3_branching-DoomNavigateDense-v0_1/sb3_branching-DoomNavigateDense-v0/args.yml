@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_9kf08nig.yml
+    - /tmp/sb3_branching_hyperparams_bxfy0cbs.yml
   - - device
     - auto
   - - env

@@ -1,6 +1,6 @@
 !!python/object/apply:collections.OrderedDict
 - - - batch_size
-    - 64
+    - 32
   - - branch_loss
     - joint
   - - clip_range
@@ -11,21 +11,23 @@
     - sb3_branching.HybridActionWrapper
   - - gamma
     - 0.99
+  - - grad_clip
+    - per_term
   - - learning_rate
     - 0.00025
   - - monitor_kwargs
     - dict(info_keywords=('is_success',))
   - - n_envs
-    - 8
+    - 1
   - - n_epochs
     - 4
   - - n_steps
-    - 128
+    - 1024
   - - n_timesteps
-    - 200000
+    - 250000
   - - policy
     - MultiInputPolicy
   - - policy_kwargs
-    - dict(preset='thesis')
+    - dict(preset='thesis', fixed_std=0.1)
   - - segment_length
     - 8
