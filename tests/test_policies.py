@@ -194,3 +194,25 @@ def test_predict_outputs_valid_hybrid_actions():
         action, _ = model.predict(obs, deterministic=deterministic)
         assert env.action_space.contains(action)
         np.testing.assert_array_equal(action[:2], np.round(action[:2]))
+
+
+def test_adam_is_fused_unless_the_user_chooses_and_takes_the_same_steps():
+    """BranchingPolicy's Adam uses the fused kernel (as BDQ's and BC's) unless the user picks an implementation or
+    another optimizer; it is the same algorithm: one update ends where the per-tensor loop ends, within rounding."""
+    from sb3_branching import BPPO
+
+    ends = {}
+    for fused in (True, False):
+        kwargs = {} if fused else dict(policy_kwargs=dict(optimizer_kwargs=dict(fused=False, eps=1e-5)))
+        model = BPPO("MlpPolicy", make_toy(seed=0), n_steps=64, batch_size=32, n_epochs=1, seed=0, **kwargs)
+        assert bool(model.policy.optimizer.defaults["fused"]) is fused
+        assert model.policy.optimizer.defaults["eps"] == 1e-5  # SB3's PPO eps is kept
+        model.learn(64)
+        ends[fused] = th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
+    start = th.nn.utils.parameters_to_vector(BPPO("MlpPolicy", make_toy(seed=0), seed=0).policy.parameters()).detach()
+    assert not th.allclose(ends[True], start)  # the update moved the weights
+    th.testing.assert_close(ends[True], ends[False], rtol=0, atol=1e-5)
+    ppo = PPO(BranchingPolicy, make_toy(seed=0), n_steps=16, batch_size=16)
+    assert ppo.policy.optimizer.defaults["fused"] is True
+    sgd = PPO(BranchingPolicy, make_toy(seed=0), n_steps=16, policy_kwargs=dict(optimizer_class=th.optim.SGD))
+    assert not sgd.policy.optimizer.defaults.get("fused")

@@ -14,6 +14,7 @@ from torch import nn
 
 from sb3_branching.common.distributions import HybridDistribution, NonFiniteError, bounded_log_std
 from sb3_branching.common.masks import MaskedPredictMixin, MaybeMasks
+from sb3_branching.common.optimizers import fused_optimizer_kwargs
 from sb3_branching.common.precision import autocast, check_precision
 from sb3_branching.common.presets import (
     PresetLoadMixin,
@@ -75,7 +76,9 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
     :param share_features_extractor: share the trunk between actor and critic
     :param normalize_images: divide images by 255
     :param optimizer_class: optimizer
-    :param optimizer_kwargs: optimizer keyword arguments
+    :param optimizer_kwargs: optimizer keyword arguments; Adam and AdamW get ``fused=True`` unless ``fused`` or
+        ``foreach`` is given (:func:`~sb3_branching.common.optimizers.fused_optimizer_kwargs`: the same algorithm in
+        one op; a BPPO update of the thesis network 20.5 s -> 14.2 s, ``benchmarks/optimizer_speed.py``)
     :param fixed_std: a fixed Gaussian std for every continuous branch (thesis 4.2.1: 1 degree, which is 0.1 in the
         normalised units of a camera turn of at most 10 degrees); ``None`` learns ``log_std``
     :param log_std_bounds: ``(low, high)`` bounds of a learned log std (smooth, see
@@ -221,7 +224,8 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
             for module, gain in [*[(m, 2**0.5) for m in extractors], (self.mlp_extractor, 2**0.5), (self.value_net, 1.0)]:
                 module.apply(partial(self.init_weights, gain=gain))
             self.action_net.reset_parameters(hidden_gain=2**0.5, output_gain=0.01)
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        kwargs = fused_optimizer_kwargs(self.optimizer_class, self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **kwargs)  # type: ignore[call-arg]
 
     def _outputs(self, obs: PyTorchObs, actor: bool = True, critic: bool = True) -> tuple[th.Tensor | None, th.Tensor | None]:
         """
