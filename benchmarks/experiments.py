@@ -111,6 +111,8 @@ class Job:
     seed: int
     steps: int
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    #: torch threads of the run (``--num-threads``; the campaign's 1, one core per job)
+    threads: int = 1
 
     @property
     def name(self) -> str:
@@ -141,7 +143,8 @@ class Job:
     def command(self, root: str) -> list[str]:
         """The command that starts the job."""
         cmd = [sys.executable, "-m", "sb3_branching", "train", "--algo", self.algo, "--env", self.env_id]
-        cmd += ["-n", str(self.steps), "--seed", str(self.train_seed), "--num-threads", "1", "-f", self.folder(root)]
+        cmd += ["-n", str(self.steps), "--seed", str(self.train_seed), "--num-threads", str(self.threads)]
+        cmd += ["-f", self.folder(root)]
         cmd += ["--eval-freq", "-1", "--save-freq", "-1", "--checkpoint-every", str(self.checkpoint_every)]
         if self.variant:
             cmd += ["--variant", self.variant]
@@ -194,8 +197,10 @@ def jobs(
     ablation_seeds: Sequence[int],
     tasks: Sequence[str] = DEFAULT_TASKS,
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    threads: int = 1,
 ) -> list[Job]:
-    """The job list, in the order they are started (seed by seed; within a seed, task by task as in ``tasks``)."""
+    """The job list, in the order they are started (seed by seed; within a seed, task by task as in ``tasks``);
+    each run with ``threads`` torch threads."""
     out: list[Job] = []
     plan = {
         "main": [(task, m, seeds) for task in tasks for m in MAIN_MODELS],
@@ -211,7 +216,7 @@ def jobs(
         for seed in sorted({s for _, _, job_seeds in plan[section] for s in job_seeds}):
             for task, (model, algo, variant, demos), job_seeds in plan[section]:
                 if seed in job_seeds:
-                    out.append(Job(section, task, model, algo, variant, demos, seed, steps, checkpoint_every))
+                    out.append(Job(section, task, model, algo, variant, demos, seed, steps, checkpoint_every, threads))
     return out
 
 
@@ -352,7 +357,7 @@ def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, floa
         if os.path.isdir(job.folder(root)):
             shutil.rmtree(job.folder(root))  # a start without checkpoint: its logs would be counted twice
         cmd, wall_before = job.command(root), 0.0
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS=str(job.threads), MKL_NUM_THREADS=str(job.threads))
     start = time.perf_counter()
     with open(job.folder(root) + ".log", "a") as log:
         log.write(" ".join(cmd) + "\n")
@@ -488,13 +493,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="env steps per training run")
     parser.add_argument("--checkpoint-every", type=int, default=DEFAULT_CHECKPOINT_EVERY, help="env steps between checkpoints")
     parser.add_argument("--workers", type=int, default=2, help="training jobs at a time (one core each)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads per new job (1: one core each). On an idle 2-core machine one BPPO update of the thesis "
+        "network takes 6.0 s with 2 threads, 9.3 s with 1 (benchmarks/optimizer_speed.py), so a BPPO_DEMO job run "
+        "alone with 2 finishes sooner. A resumed job keeps the thread count it started with",
+    )
     parser.add_argument("--only", default=None, help="only jobs whose name contains this")
     parser.add_argument("--demo-episodes", type=int, default=30, help="expert episodes per task")
     parser.add_argument(
         "--test-episodes", type=int, default=50, help="test episodes per navigation run, task and action mode (0: none)"
     )
     args = parser.parse_args(argv)
-    job_list = jobs(args.sections, args.seeds, args.steps, args.ablation_seeds, args.tasks, args.checkpoint_every)
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    job_list = jobs(
+        args.sections, args.seeds, args.steps, args.ablation_seeds, args.tasks, args.checkpoint_every, args.threads
+    )
     if args.only:
         job_list = [j for j in job_list if args.only in j.name]
     if args.step == "list":

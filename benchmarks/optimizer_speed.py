@@ -8,7 +8,8 @@ on that same rollout from the same weights and the same mini-batch order, altern
 default of ``BranchingPolicy`` since issue 30) and ``fused=False`` (Adam's per-tensor loop, SB3's), and with stock
 ``PPO(BranchingPolicy)`` on the same rollout settings. It prints the median seconds per update of each, the spread
 (min-max) over the repeats, the ratio, and how far the weights after one update differ between the two against how far
-the update moved them (the same algorithm: float rounding, compounded over the update's 128 Adam steps). Usage::
+the update moved them (L2 norms over every weight; the same algorithm: float rounding, compounded over the update's
+128 Adam steps). Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/optimizer_speed.py               # 5 repeats (~5 minutes on one core)
     OMP_NUM_THREADS=1 python benchmarks/optimizer_speed.py --repeats 2
@@ -72,7 +73,7 @@ def main() -> None:
     th.set_num_threads(args.threads)
     print(f"{ENV_ID}, thesis network, {SETTINGS['n_steps']} transitions, {SETTINGS['n_epochs']} epochs of batch "
           f"{SETTINGS['batch_size']}, {args.threads} torch thread(s), {args.repeats} repeats")  # fmt: skip
-    print(f"{'model':<24}{'fused s/update':>16}{'loop s/update':>16}{'loop/fused':>12}{'max |w diff|':>14}{'max |update|':>14}")
+    print(f"{'model':<24}{'fused s/update':>16}{'loop s/update':>16}{'loop/fused':>12}{'|w diff|':>12}{'|update|':>12}")
     for algo in ("bppo", "ppo"):
         model = build(algo, args.seed)
         weights = {k: v.clone() for k, v in model.policy.state_dict().items()}
@@ -85,10 +86,10 @@ def main() -> None:
                 times[fused].append(elapsed)
         fused_s, loop_s = statistics.median(times[True]), statistics.median(times[False])
         spread = {k: f"{min(v):.2f}-{max(v):.2f}" for k, v in times.items()}
-        diff = float((ends[True] - ends[False]).abs().max())
-        moved = float((ends[True] - start).abs().max())
+        diff = float(th.linalg.vector_norm(ends[True] - ends[False]))
+        moved = float(th.linalg.vector_norm(ends[True] - start))
         name = "BPPO (per-term clip)" if algo == "bppo" else "PPO(BranchingPolicy)"
-        print(f"{name:<24}{fused_s:>16.2f}{loop_s:>16.2f}{loop_s / fused_s:>11.2f}x{diff:>14.1e}{moved:>14.1e}")
+        print(f"{name:<24}{fused_s:>16.2f}{loop_s:>16.2f}{loop_s / fused_s:>11.2f}x{diff:>12.1e}{moved:>12.1e}")
         print(f"{'':<24}{spread[True]:>16}{spread[False]:>16}   (min-max)")
         model.env.close()
 

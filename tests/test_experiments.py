@@ -172,3 +172,16 @@ def test_the_estimate_measures_each_finished_job_by_its_last_row(tmp_path) -> No
     measured = experiments.rates(str(tmp_path))
     assert measured["bppo-demo"] == pytest.approx(25.0)
     assert measured["bdq"] == experiments.RATES["bdq"]
+
+
+def test_threads_reach_every_new_job_and_bad_counts_are_refused() -> None:
+    """``--threads N`` gives each new job ``--num-threads N`` (and N OpenMP threads); 0 is refused, naming the flag."""
+    experiments = load_benchmark("experiments")
+    for threads in (1, 2):
+        for job in experiments.jobs(["main", "ablation"], [0], 1000, [0], threads=threads):
+            cmd = job.command("root")
+            assert cmd[cmd.index("--num-threads") + 1] == str(threads), (job.name, cmd)
+    refused = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "experiments.py"), "list", "--threads", "0"], capture_output=True, text=True
+    )
+    assert refused.returncode == 2 and "--threads must be >= 1, got 0" in refused.stderr, refused.stderr
