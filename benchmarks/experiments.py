@@ -358,10 +358,10 @@ def run_job(job: Job, root: str, test_episodes: int = 0) -> tuple[Job, int, floa
             shutil.rmtree(job.folder(root))  # a start without checkpoint: its logs would be counted twice
         cmd, wall_before = job.command(root), 0.0
     env = dict(os.environ, OMP_NUM_THREADS=str(job.threads), MKL_NUM_THREADS=str(job.threads))
-    if job.threads > 1:
-        # idle OpenMP threads sleep instead of spinning: a spinning thread takes the core the Doom engine's own
-        # process steps on (a BPPO iteration of the thesis network, 2 threads on 2 cores: 26 s spinning, 14 s passive)
-        env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # idle OpenMP threads sleep instead of spinning (no effect with one thread; a resumed job keeps its thread count):
+    # a spinning thread takes the core the Doom engine's own process steps on (a BPPO iteration of the thesis network,
+    # 2 threads on 2 cores: 26 s spinning, 14 s passive)
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     start = time.perf_counter()
     with open(job.folder(root) + ".log", "a") as log:
         log.write(" ".join(cmd) + "\n")
@@ -501,7 +501,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--threads",
         type=int,
         default=1,
-        help="torch threads per new job (1: one core each; above 1 with OMP_WAIT_POLICY=PASSIVE unless set). On an idle "
+        help="torch threads per new job (1: one core each; jobs run with OMP_WAIT_POLICY=PASSIVE unless set). On an idle "
         "2-core machine one BPPO update of the thesis network takes 6.0 s with 2 threads, 9.3 s with 1 "
         "(benchmarks/optimizer_speed.py): one job alone with 2 finishes sooner. A resumed job keeps its thread count",
     )

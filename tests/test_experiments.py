@@ -175,7 +175,7 @@ def test_the_estimate_measures_each_finished_job_by_its_last_row(tmp_path) -> No
 
 
 def test_threads_reach_every_new_job_and_bad_counts_are_refused() -> None:
-    """``--threads N`` gives each new job ``--num-threads N`` (and N OpenMP threads); 0 is refused, naming the flag."""
+    """``--threads N`` gives each new job ``--num-threads N``; 0 is refused, naming the flag."""
     experiments = load_benchmark("experiments")
     for threads in (1, 2):
         for job in experiments.jobs(["main", "ablation"], [0], 1000, [0], threads=threads):

@@ -78,7 +78,8 @@ class BranchingPolicy(MaskedPredictMixin, PresetLoadMixin, ActorCriticPolicy):
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments; Adam and AdamW get ``fused=True`` unless ``fused`` or
         ``foreach`` is given (:func:`~sb3_branching.common.optimizers.fused_optimizer_kwargs`: the same algorithm in
-        one op; a BPPO update of the thesis network 20.5 s -> 14.2 s, ``benchmarks/optimizer_speed.py``)
+        one op; one campaign BPPO update of the thesis network 11.8 s -> 9.3 s on an idle core,
+        ``benchmarks/optimizer_speed.py``)
     :param fixed_std: a fixed Gaussian std for every continuous branch (thesis 4.2.1: 1 degree, which is 0.1 in the
         normalised units of a camera turn of at most 10 degrees); ``None`` learns ``log_std``
     :param log_std_bounds: ``(low, high)`` bounds of a learned log std (smooth, see
