@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_bsouf3d7.yml
+    - /tmp/sb3_branching_hyperparams_9dn7ryjg.yml
   - - device
     - auto
   - - env
@@ -40,7 +40,7 @@
   - - no_optim_plots
     - false
   - - num_threads
-    - 2
+    - 1
   - - optimization_log_path
     - null
   - - optimize_hyperparameters
