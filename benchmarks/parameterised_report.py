@@ -41,10 +41,14 @@ MASK_PAIR = ("maskable-ppo", "ppo-discretized")
 DIAGNOSES = {
     "platform": (
         "Diagnosis (`benchmarks/platform_probe.py`, results in `benchmarks/results/parameterised/platform_probe.txt`): "
-        "a PPO-family run either solves the task (about 1.0) or settles on a deterministic policy that dies at the last "
-        "gap (0.905), and which one depends on the seed: the table's seed 0 ends at 0.905 through the probe too, four "
-        "seeds outside the table end at 0.992 to 1.000. Neither a Gaussian mean kept inside its bound (`tanh`) nor an "
-        "entropy bonus (`ent_coef=0.01`) escapes it on seed 0. A final return far below 0.905 (bppo-bound seed 1: 0.50, "
+        "with the defaults a ppo-bound run ends in one of three states, and which one depends on the seed: it solves "
+        "the task (0.984 to 1.000: 8 of 14 seeds through the probe, which trains as the table does), it settles on a "
+        "deterministic policy that dies at the last gap (0.905: 2 of 14, with the discrete branch collapsed, p_choice "
+        "0.999), or it ends far below (0.25 to 0.67: 3 of 14); seed 5000 ends at 0.948. The "
+        "table's seeds are the probe's worst: 0, 2000, 3000 and 4000 end at 0.905, 0.549, 0.666 and 0.247 through it, "
+        "so the bound columns miss 0.95 on them, while seeds 7000 to 14000 all solve it. Neither a Gaussian mean kept "
+        "inside its bound (`tanh`) nor an entropy bonus (`ent_coef=0.01`) escapes the trap on seed 0. A final return "
+        "far below 0.905 (bppo-bound seed 1: 0.50, "
         "ppo-bound seed 2: 0.58) is one of the last updates: both runs were at 0.906 and 0.904 at their evaluation at "
         "90,000 env steps, and the training returns of other columns dip as far within one rollout "
         "(ppo-independent seed 2: 0.53 over its last one)."
