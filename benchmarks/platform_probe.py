@@ -33,14 +33,15 @@ Each run takes ~5 min on an idle core (100,000 env steps; ~11 min beside two cam
   it solves the task, 8 of 14 (0.984 to 1.000: seeds 7000 to 14000); it settles on the policy that dies at the last
   gap, 0.905 (seeds 0 and 6000; 5000: 0.948); or it ends far below, 0.247 to 0.666 (seeds 2000, 3000, 4000; the
   table's seed-2000 run was at 0.904 at 90,000 env steps: one of the last updates). Seeds 10000 to 14000 solving
-  5 of 5 was a streak. The table's seeds (0 to 4000) are the probe's worst: through the probe they end at 0.905,
-  0.549, 0.666 and 0.247 (1000 not run), so the table's bound columns cannot reach 0.95 on them; a mean of 0.95
+  5 of 5 was a streak. None of the table's seeds solves it through the probe: 0, 2000, 3000 and 4000 end at
+  0.905, 0.549, 0.666 and 0.247 (1000 not run), so the table's bound columns cannot reach 0.95 on them; a mean of 0.95
   over 5 seeds needs about every seed to solve the task.
 * On the table's seed 0 the probe gives the table's result, 0.905 (``--replicates 0``; the same training, another
-  set of evaluation episodes), so the table's periodic evaluation is not the difference. The 0.905 trap's
-  signature: ``p_choice`` 0.999 (seeds 0 and 6000: the discrete branch has collapsed), against 0.92 to 0.97 in
-  every other run; ``|mean|>1`` and ``p_inside`` do not separate the states (solved runs: 0.45 to 0.78 and 0.35 to
-  0.51; seed 0: 0.857 and 0.185). tanh-mean, seed 10000: 0.992.
+  set of evaluation episodes), so the table's periodic evaluation is not the difference. No signature column
+  separates the states: ``p_choice`` is 0.999 in the two 0.905 runs (the discrete branch has collapsed) but also
+  0.997 in seed 14000's, which solves the task (the others: 0.92 to 0.97); ``|mean|>1`` and ``p_inside`` are 0.45
+  to 0.63 and 0.37 to 0.51 in the solved runs, and seed 6000's 0.905 run lies inside both ranges (0.514, 0.404;
+  seed 0: 0.857, 0.185). tanh-mean, seed 10000: 0.992.
 * Neither one-thing change escapes it on seed 0. tanh-mean keeps every mean inside (``|mean|>1`` 0.000,
   ``p_inside`` 0.528) and still ends at 0.905 with ``p_choice`` 1.000; ent-0.01 keeps the discrete branch open
   (``p_choice`` 0.948) and ends at 0.867 with every mean outside. ent-0.01 escapes on seed 1000 (1.000; the table's
