@@ -2,7 +2,7 @@
 - - - algo
     - bppo
   - - conf_file
-    - /tmp/sb3_branching_hyperparams_z5w881e3.yml
+    - /tmp/sb3_branching_hyperparams_xo0s5s5t.yml
   - - device
     - auto
   - - env
