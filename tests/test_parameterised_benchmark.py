@@ -322,3 +322,41 @@ def test_the_platform_probe_bounds_the_mean_in_its_tanh_arm_and_reads_a_fresh_po
     assert signature["mean_outside"] == 0.0
     assert signature["p_inside"] == pytest.approx(math.erf(1 / math.sqrt(2)), abs=0.01)
     assert 1 / 3 <= signature["p_choice"] <= 1.0
+
+
+def test_the_platform_probe_stability_callback_records_every_update_without_changing_training() -> None:
+    """``platform_probe.UpdateStability`` records one row per update, the last one through ``finish``, with the
+    ``approx_kl`` PPO logged for it, and evaluates on its own env: a run with it ends with the parameters of the same
+    run without it. ``stability_summary`` counts a dip only where an update takes the return from >= ``DIP`` to
+    below, over the second half of the updates."""
+    import torch as th
+    from stable_baselines3 import PPO
+
+    from sb3_branching import BranchingPolicy
+
+    probe = load_benchmark("platform_probe")
+    job = bench.Job("platform", "ppo-bound", 0, 0)
+    kwargs = {"n_steps": 64, "batch_size": 32, "n_epochs": 2, "seed": 3}
+    plain = PPO(BranchingPolicy, bench.make_env(job), **kwargs)
+    plain.learn(192)
+    watched = PPO(BranchingPolicy, bench.make_env(job), **kwargs)
+    callback = probe.UpdateStability(bench.make_env(job), seed=5, n_episodes=2)
+    watched.learn(192, callback=callback)
+    summary = callback.finish()
+    for a, b in zip(plain.policy.parameters(), watched.policy.parameters()):
+        assert th.equal(a, b)
+    assert summary["updates"] == 3 and len(callback.rows) == 3
+    assert callback.rows[-1]["approx_kl"] == pytest.approx(float(watched.logger.name_to_value["train/approx_kl"]))
+    assert all(0.0 <= row["det_return"] <= 1.0 and row["approx_kl"] >= 0.0 for row in callback.rows)
+
+    def row(kl: float, ret: float) -> dict[str, float]:
+        return {"approx_kl": kl, "clip_fraction": kl / 2, "det_return": ret}
+
+    # the first half (its drop from 0.9 to 0.2 is not counted), then the second: 0.9 -> 0.3 (a dip, kl 0.4),
+    # 0.3 -> 0.2 (not one: already below), 0.2 -> 0.9, 0.9 -> 0.84 (a dip, kl 0.2)
+    rows = [row(0.01, 0.9), row(0.5, 0.2), row(0.01, 0.9), row(0.01, 0.9)]
+    rows += [row(0.4, 0.3), row(0.02, 0.2), row(0.03, 0.9), row(0.2, 0.84)]
+    summary = probe.stability_summary(rows)
+    assert summary["dips"] == 2 and summary["kl_dip"] == pytest.approx(0.3)
+    assert summary["kl_max"] == 0.4 and summary["kl_median"] == pytest.approx(0.115)
+    assert summary["clip_median"] == pytest.approx(0.0575)
