@@ -236,6 +236,8 @@ def main() -> None:
         "median approx_kl",
     )
     args = parser.parse_args()
+    if args.stability and args.task != "platform":
+        parser.error(f"--stability: its dip threshold {DIP} is a Platform return (in [0, 1]); got --task {args.task}")
     from sb3_branching.common.evaluation import rollout_episodes
 
     th.set_num_threads(1)
@@ -253,9 +255,7 @@ def main() -> None:
             extra = ""
             if stability is not None:
                 st = stability.finish()
-                extra = "".join(f" {st[k]:9.3f}" for k in ("kl_median", "kl_max", "clip_median")) + (
-                    f" {st['dips']:9.0f} {st['kl_dip']:9.3f}"
-                )
+                extra = "".join(f" {st[k]:9.3f}" for k in ("kl_median", "kl_max", "clip_median", "dips", "kl_dip"))
             env = make_env(job)
             episodes = rollout_episodes(env, partial(act, model), 100, seed=job.seed + 1)
             has_success = TASKS[args.task].success and "is_success" in episodes

@@ -360,3 +360,18 @@ def test_the_platform_probe_stability_callback_records_every_update_without_chan
     assert summary["dips"] == 2 and summary["kl_dip"] == pytest.approx(0.3)
     assert summary["kl_max"] == 0.4 and summary["kl_median"] == pytest.approx(0.115)
     assert summary["clip_median"] == pytest.approx(0.0575)
+
+
+def test_the_platform_probe_refuses_stability_off_platform() -> None:
+    """``--stability`` counts dips against a Platform return threshold: on another task the probe exits with an
+    error naming the argument, before training anything."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "platform_probe.py"
+    result = subprocess.run(
+        [sys.executable, str(script), "--task", "moving", "--stability", "--steps", "10"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=script.parent,
+    )
+    assert result.returncode == 2
+    assert "--stability" in result.stderr and "--task moving" in result.stderr
